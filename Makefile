@@ -1,0 +1,34 @@
+# Two entry points for a fresh machine (see README):
+#   make review   install the product and run the main job on the bundled default flight
+#   make test     install the test dependencies and run ruff, mypy and the test suite
+PY ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+
+.PHONY: review test install install-dev lint bench clean
+
+$(BIN)/python:
+	$(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+install: $(BIN)/python
+	$(BIN)/python -m pip install --quiet .
+
+install-dev: $(BIN)/python
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+
+review: install
+	$(BIN)/palletrone-logs info
+
+lint: install-dev
+	$(BIN)/ruff check palletrone_logs replay ident dashboards tests benchmarks
+	$(BIN)/mypy palletrone_logs
+
+test: lint
+	$(BIN)/python -m pytest -q tests
+
+bench: install-dev
+	$(BIN)/python benchmarks/bench_load.py --markdown benchmarks/out/load.md
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

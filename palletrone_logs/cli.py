@@ -1,0 +1,154 @@
+"""``palletrone-logs``: inspect, validate, convert and export flight logs.
+
+Commands::
+
+    palletrone-logs info LOG [--topics F] [--json]
+    palletrone-logs validate LOG [--topics F] [--json] [--strict]
+    palletrone-logs convert LOG -o OUT.{mcap,db3,bag,csv,parquet} [--topics F]
+    palletrone-logs export LOG --stream NAME -o OUT.{parquet,csv} [--topics F]
+
+Without LOG, ``info`` and ``validate`` use the bundled default flight.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from . import clikit
+from .model import FlightLog
+from .quality import quality_report
+from .readers import load
+from .samples import default_flight
+
+PROG = "palletrone-logs"
+
+
+def info_dict(log: FlightLog) -> dict[str, Any]:
+    """The ``info --json`` object: ``{"streams": {name: {"count", "rate_hz", "t_start_ns", "t_end_ns", "channels"}}}``
+    plus the file, format, profile and loader notes."""
+    from .quality import rate_hz
+
+    streams = {}
+    for name, s in log.items():
+        streams[name] = {
+            "count": len(s),
+            "rate_hz": rate_hz(s.t_ns),
+            "t_start_ns": int(s.t_ns.min()) if len(s) else None,
+            "t_end_ns": int(s.t_ns.max()) if len(s) else None,
+            "channels": list(s.channels),
+            "topic": s.provenance.topic,
+            "time_source": s.provenance.time_source,
+        }
+    return {"file": log.metadata.source_file, "format": log.metadata.format, "profile": log.metadata.profile,
+            "message_count": log.message_count, "streams": streams, "notes": list(log.metadata.notes)}
+
+
+def format_info(log: FlightLog) -> str:
+    d = info_dict(log)
+    lines = [f"{d['file']}  ({d['format']}, profile {d['profile']})"]
+    if not d["streams"]:
+        lines.append("  no messages")
+    else:
+        t0 = log.t_start_ns or 0
+        t1 = log.t_end_ns or 0
+        lines.append(f"  {log.message_count} samples over {(t1 - t0) * 1e-9:.2f} s")
+        lines.append(f"  {'stream':<20}{'count':>9}{'rate Hz':>10}{'start s':>10}{'end s':>10}  channels")
+        for name, s in d["streams"].items():
+            rate = f"{s['rate_hz']:.1f}" if s["rate_hz"] else "-"
+            st = (s["t_start_ns"] - t0) * 1e-9 if s["t_start_ns"] is not None else float("nan")
+            en = (s["t_end_ns"] - t0) * 1e-9 if s["t_end_ns"] is not None else float("nan")
+            lines.append(f"  {name:<20}{s['count']:>9}{rate:>10}{st:>10.2f}{en:>10.2f}  {' '.join(s['channels'])}")
+    for note in d["notes"]:
+        lines.append(f"  note: {note}")
+    return "\n".join(lines)
+
+
+def format_validate(log: FlightLog) -> str:
+    rep = quality_report(log)
+    lines = [f"{rep.source_file}  ({rep.format}, profile {rep.profile})"]
+    if not rep.streams:
+        lines.append("  no messages")
+    hdr = f"  {'stream':<20}{'count':>9}{'rate Hz':>10}{'gaps':>6}{'max gap s':>11}{'non-mono':>10}{'dup':>6}"
+    hdr += f"{'jumps':>7}{'NaN':>7}{'inf':>5}"
+    if rep.streams:
+        lines.append(hdr)
+    for name, q in rep.streams.items():
+        rate = f"{q.rate_hz:.1f}" if q.rate_hz else "-"
+        lines.append(f"  {name:<20}{q.count:>9}{rate:>10}{q.gaps:>6}{q.max_gap_s:>11.3f}{q.non_monotonic:>10}"
+                     f"{q.duplicates:>6}{q.clock_jumps:>7}{q.nan:>7}{q.inf:>5}")
+    for name, q in rep.streams.items():
+        for w in q.warnings:
+            lines.append(f"  warning: {name}: {w}")
+    for w in rep.warnings:
+        lines.append(f"  warning: {w}")
+    for n in rep.notes:
+        lines.append(f"  note: {n}")
+    lines.append("  OK" if rep.ok else "  issues found (see warnings)")
+    return "\n".join(lines)
+
+
+def _log_arg(p: argparse.ArgumentParser, optional: bool = True) -> None:
+    if optional:
+        p.add_argument("log", nargs="?", help="log file or rosbag2 directory (default: the bundled sample flight)")
+    else:
+        p.add_argument("log", help="log file or rosbag2 directory")
+    p.add_argument("--topics", metavar="FILE", help="TOML topic map (see README)")
+    clikit.add_debug(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=PROG, description="Inspect, validate, convert and export flight logs.")
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("info", help="streams with count, rate, start/end, channels")
+    _log_arg(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p = sub.add_parser("validate", help="quality report: rates, gaps, stamps, NaN/inf, frame and unit sanity")
+    _log_arg(p)
+    p.add_argument("--json", action="store_true", help="machine-readable output")
+    p.add_argument("--strict", action="store_true", help="exit 1 when the report has warnings")
+    p = sub.add_parser("convert", help="write the log in another format (by the output suffix)")
+    _log_arg(p, optional=False)
+    p.add_argument("-o", "--output", required=True, help="OUT.mcap, OUT.db3, OUT.bag, OUT.csv or OUT.parquet")
+    p = sub.add_parser("export", help="one stream as a table (t_ns and its channels)")
+    _log_arg(p, optional=False)
+    p.add_argument("--stream", required=True, help="stream name, e.g. imu")
+    p.add_argument("-o", "--output", required=True, help="OUT.parquet or OUT.csv")
+    return parser
+
+
+def handle(args: argparse.Namespace) -> int:
+    path = Path(args.log) if args.log else default_flight()
+    log = load(path, args.topics)
+    if args.command == "info":
+        print(json.dumps(info_dict(log), indent=2) if args.json else format_info(log))
+        return clikit.EXIT_OK
+    if args.command == "validate":
+        rep = quality_report(log)
+        print(json.dumps(rep.to_dict(), indent=2) if args.json else format_validate(log))
+        return clikit.EXIT_FAIL if (args.strict and not rep.ok) else clikit.EXIT_OK
+    if args.command == "convert":
+        from .writers import write
+
+        out = write(log, args.output)
+        print(f"wrote {out} ({log.message_count} samples in {len(log)} streams)")
+        return clikit.EXIT_OK
+    if args.command == "export":
+        from .tabular import export_stream
+
+        out = export_stream(log, args.stream, args.output)
+        print(f"wrote {out} ({len(log[args.stream])} rows of {args.stream})")
+        return clikit.EXIT_OK
+    raise AssertionError(args.command)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return clikit.run(PROG, build_parser(), handle, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

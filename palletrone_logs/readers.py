@@ -1,0 +1,262 @@
+"""Reading any supported log into a :class:`FlightLog`: a reader ``Protocol`` and an explicit registry.
+
+A file is recognised by what it is (magic bytes, or the layout of a directory), the suffix only deciding between text
+formats; a file whose suffix claims one format while its bytes say another is read by its bytes, and a file that is
+none of them raises :class:`UnknownFormatError`.
+
+=================  =====================================================  ==========================
+format             recognised by                                          reader
+=================  =====================================================  ==========================
+``mcap``           magic ``\\x89MCAP0\\r\\n`` (ROS 2 CDR, ROS 1 or JSON)   :class:`McapReader`
+``rosbag1``        magic ``#ROSBAG V2.0``                                 :class:`RosbagReader`
+``rosbag2``        a directory with ``metadata.yaml`` (mcap or sqlite3)   :class:`Rosbag2DirReader`
+``sqlite3``        magic ``SQLite format 3`` (a rosbag2 ``.db3``)         :class:`RosbagReader`
+``parquet``        magic ``PAR1``                                         :class:`TableReader`
+``csv``            text with a header line, suffix ``.csv``/``.txt``     :class:`TableReader`
+=================  =====================================================  ==========================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from .errors import CorruptLogError, LogError, LogNotFoundError, MappingError, UnknownFormatError
+from .mapping import (
+    TopicMap,
+    auto_map,
+    build_stream,
+    decode_list,
+    load_topic_map,
+    required_paths,
+)
+from .model import FlightLog, LogMetadata, Stream
+from .sources import McapSource, RawSource, RosbagsSource
+
+MAGICS: dict[bytes, str] = {
+    b"\x89MCAP0\r\n": "mcap",
+    b"#ROSBAG V2.0\n": "rosbag1",
+    b"SQLite format 3\x00": "sqlite3",
+    b"PAR1": "parquet",
+}
+SUFFIX_FORMAT = {".mcap": "mcap", ".bag": "rosbag1", ".db3": "sqlite3", ".parquet": "parquet", ".csv": "csv",
+                 ".txt": "csv"}
+
+
+class LogReader(Protocol):
+    """What a reader of one format offers."""
+
+    name: str
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        """True when ``path`` (whose first bytes are ``head``; empty for a directory) is this format."""
+        ...
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        """Read ``path`` into a :class:`FlightLog`, mapping topics by ``topic_map`` or a built-in profile."""
+        ...
+
+
+def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
+                     force_fallback: bool = False) -> FlightLog:
+    """The common path of every message-based format: choose the map, decode what it needs, build streams."""
+    path = src.path
+    tmap = topic_map if topic_map is not None else auto_map(src)
+    custom = topic_map is not None
+    notes = list(tmap.notes)
+    plans: list[tuple[Any, str, dict[str, str], dict[str, Any]]] = []
+    wanted: dict[str, list[str]] = {}
+    for sm in tmap.streams.values():
+        info = src.topics.get(sm.topic)
+        if info is None:
+            if custom:
+                raise MappingError(path, f"stream {sm.stream!r}: topic {sm.topic!r} is not in the log; it has "
+                                         f"{sorted(src.topics) or 'no topics'}")
+            continue
+        if info.count == 0:
+            notes.append(f"{sm.stream}: topic {sm.topic} has no messages")
+            continue
+        leaves: dict[str, Any] = {}
+        json_first: Any = None
+        if info.encoding == "json":
+            json_first = src.first_json(sm.topic)
+        else:
+            leaves = src.field_leaves(sm.topic)
+        paths = required_paths(sm, info.msgtype, leaves, json_first, path)
+        if leaves:
+            from .mapping import _leaf_ok
+
+            bad = [p for p in paths.values() if not _leaf_ok(leaves, p)]
+            if bad:
+                raise MappingError(path, f"stream {sm.stream!r}: topic {sm.topic} ({info.msgtype}) has no numeric "
+                                         f"field {bad[0]!r}")
+            for p in paths.values():
+                if p.endswith("]") and sm.columns:
+                    base, idx = p[:-1].rsplit("[", 1)
+                    if leaves[base].count <= int(idx):
+                        raise MappingError(path, f"stream {sm.stream!r}: column {idx} is out of range; topic "
+                                                 f"{sm.topic} has {leaves[base].count} columns")
+        paths_e = {f"_e{i}": f"data[{i}]" for i in (sm.euler or ())}
+        if sm.delta_column is not None:
+            paths_e["_dt"] = f"data[{sm.delta_column}]"
+        dl = decode_list(sm, info.msgtype, {**paths, **paths_e})
+        stamp_src = leaves if leaves else (json_first or {})
+        for stamp in _stamp_paths(stamp_src, info.encoding):
+            dl.append(stamp)
+        plans.append((sm, info.msgtype, paths, leaves))
+        acc = wanted.setdefault(sm.topic, [])
+        acc.extend(p for p in dl if p not in acc)
+    data = src.read(wanted, force_fallback=force_fallback) if wanted else {}
+    streams: list[Stream] = []
+    for sm, msgtype, paths, leaves in plans:
+        try:
+            streams.append(build_stream(sm, msgtype, data[sm.topic], paths, leaves))
+        except MappingError as err:
+            raise MappingError(path, err.problem) from err
+    unused = sorted(set(src.topics) - {sm.topic for sm in tmap.streams.values()})
+    if unused:
+        notes.append(f"topics not mapped to a stream: {', '.join(unused)}")
+    if not src.topics or all(i.count == 0 for i in src.topics.values()):
+        notes = ["no messages"]
+    meta = LogMetadata(str(path), fmt, tmap.profile, tuple(notes))
+    return FlightLog(streams, meta)
+
+
+def _stamp_paths(leaves_or_json: Any, encoding: str) -> list[str]:
+    if encoding == "json":
+        out = []
+        for sec, nsec in (("header.stamp.sec", "header.stamp.nanosec"), ("header.stamp.sec", "header.stamp.nsec"),
+                          ("timestamp.sec", "timestamp.nsec")):
+            from .mapping import _has_json
+
+            if _has_json(leaves_or_json, sec) and _has_json(leaves_or_json, nsec):
+                out = [sec, nsec]
+                break
+        return out
+    if "header.stamp.sec" in leaves_or_json and "header.stamp.nanosec" in leaves_or_json:
+        return ["header.stamp.sec", "header.stamp.nanosec"]
+    return []
+
+
+@dataclass
+class McapReader:
+    name: str = "mcap"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        return head.startswith(b"\x89MCAP0\r\n")
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        return load_from_source(McapSource(path), topic_map, self.name, force_fallback)
+
+
+@dataclass
+class RosbagReader:
+    name: str
+    magic: bytes
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        return head.startswith(self.magic)
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        kind = "rosbag1" if self.name == "rosbag1" else "rosbag2"
+        return load_from_source(RosbagsSource(path, kind), topic_map, self.name, force_fallback)
+
+
+@dataclass
+class Rosbag2DirReader:
+    name: str = "rosbag2"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        return path.is_dir() and (path / "metadata.yaml").is_file()
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        mcaps = sorted(path.glob("*.mcap"))
+        if len(mcaps) == 1 and not list(path.glob("*.db3")):
+            log = load_from_source(McapSource(mcaps[0]), topic_map, "rosbag2-mcap", force_fallback)
+            return FlightLog(dict(log), LogMetadata(str(path), "rosbag2-mcap", log.metadata.profile,
+                                                    log.metadata.notes))
+        return load_from_source(RosbagsSource(path, "rosbag2"), topic_map, "rosbag2-sqlite3", force_fallback)
+
+
+@dataclass
+class TableReader:
+    name: str
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        if self.name == "parquet":
+            return head.startswith(b"PAR1")
+        if path.suffix.lower() not in (".csv", ".txt"):
+            return False
+        try:
+            head.decode("utf-8")
+        except UnicodeDecodeError:
+            return False
+        return b"\x00" not in head
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        from .tabular import read_table
+
+        return read_table(path, self.name, topic_map)
+
+
+REGISTRY: dict[str, LogReader] = {
+    "rosbag2": Rosbag2DirReader(),
+    "mcap": McapReader(),
+    "rosbag1": RosbagReader("rosbag1", b"#ROSBAG V2.0\n"),
+    "sqlite3": RosbagReader("sqlite3", b"SQLite format 3\x00"),
+    "parquet": TableReader("parquet"),
+    "csv": TableReader("csv"),
+}
+
+
+def detect(path: str | Path) -> str:
+    """The registry key of the format ``path`` is in (raises a :class:`LogError` when none fits)."""
+    p = Path(path)
+    if not p.exists():
+        raise LogNotFoundError(p, "no such file or directory")
+    head = b""
+    if p.is_dir():
+        if not (p / "metadata.yaml").is_file():
+            raise UnknownFormatError(p, "a directory without metadata.yaml is not a rosbag2 bag")
+    else:
+        try:
+            with p.open("rb") as f:
+                head = f.read(64)
+        except OSError as err:
+            raise LogError(p, f"cannot read: {err.strerror or err}") from err
+        if not head:
+            raise CorruptLogError(p, "empty file (0 bytes)")
+    for name, reader in REGISTRY.items():
+        if reader.sniff(p, head):
+            return name
+    claimed = SUFFIX_FORMAT.get(p.suffix.lower())
+    if claimed:
+        raise UnknownFormatError(p, f"suffix says {claimed} but the content is not ({head[:8]!r}…)")
+    raise UnknownFormatError(p, f"not a log format we read (starts with {head[:8]!r}); "
+                                f"supported: {', '.join(REGISTRY)}")
+
+
+def load(path: str | Path, topics: str | Path | TopicMap | None = None, *,
+         force_fallback: bool = False) -> FlightLog:
+    """Load any supported log into a :class:`FlightLog`.
+
+    Parameters
+    ----------
+    path : a ``.mcap``, ``.bag``, ``.db3`` file, a rosbag2 directory, or a ``.csv`` / ``.parquet`` table
+    topics : a topic map (``--topics`` TOML path or a parsed :class:`TopicMap`); ``None`` picks a built-in profile
+    force_fallback : decode every message one by one (the reference path; for tests and benchmarks)
+    """
+    p = Path(path)
+    tmap = load_topic_map(topics) if isinstance(topics, str | Path) else topics
+    fmt = detect(p)
+    reader = REGISTRY[fmt]
+    try:
+        return reader.load(p, tmap, force_fallback=force_fallback)
+    except LogError:
+        raise
+    except MemoryError as err:
+        raise CorruptLogError(p, "the file asks for more memory than it can hold (corrupt sizes?)") from err
+    except (ValueError, KeyError, IndexError, OSError, EOFError, UnicodeDecodeError, OverflowError) as err:
+        raise CorruptLogError(p, f"cannot read ({type(err).__name__}: {err})") from err
+

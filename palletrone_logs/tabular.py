@@ -1,0 +1,178 @@
+"""CSV and Parquet: the project's long table layout, per-stream exports, and mapped foreign tables.
+
+*Long layout* (what :func:`write_table` writes and reads back exactly): one row per sample of any stream, columns
+``stream`` (name), ``t_ns`` (int64) and ``<stream>.<channel>`` (float64) for every channel of every stream; a row's
+columns of other streams are empty. Parquet files also carry the log metadata and per-stream provenance as JSON in
+the schema metadata key ``palletrone``.
+
+*Foreign tables* need a topic map whose stream entries name columns: ``fields = {accel_x = "ax", …}``, with
+``time_column`` (default ``t_ns``) and ``time_unit`` (``ns``, ``us``, ``ms`` or ``s``; default ``ns``), and ``frame``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .errors import CorruptLogError, MappingError, OutputError
+from .mapping import TopicMap, convert_frames
+from .model import FlightLog, LogMetadata, Provenance, Stream, stream_from_columns
+from .schema import STREAMS
+
+UNITS = {"ns": 1, "us": 1_000, "ms": 1_000_000, "s": 1_000_000_000}
+
+
+def long_frame(log: FlightLog) -> pd.DataFrame:
+    """The long layout of ``log`` as a DataFrame."""
+    parts = []
+    for name, s in log.items():
+        df = pd.DataFrame(np.array(s.data), columns=[f"{name}.{c}" for c in s.channels])
+        df.insert(0, "t_ns", np.array(s.t_ns))
+        df.insert(0, "stream", name)
+        parts.append(df)
+    if not parts:
+        return pd.DataFrame({"stream": pd.Series([], dtype=str), "t_ns": pd.Series([], dtype=np.int64)})
+    out = pd.concat(parts, ignore_index=True, sort=False)
+    out["t_ns"] = out["t_ns"].astype(np.int64)
+    return out
+
+
+def _meta_json(log: FlightLog) -> str:
+    return json.dumps({
+        "format": "palletrone-long-1",
+        "metadata": {"source_file": log.metadata.source_file, "format": log.metadata.format,
+                     "profile": log.metadata.profile},
+        "provenance": {n: {"topic": s.provenance.topic, "msgtype": s.provenance.msgtype,
+                           "time_source": s.provenance.time_source, "frame": s.provenance.frame}
+                       for n, s in log.items()},
+    })
+
+
+def write_table(log: FlightLog, out: str | Path) -> Path:
+    """Write ``log`` in the long layout to ``.csv`` or ``.parquet`` (atomically)."""
+    from .writers import atomic_path
+
+    target = Path(out)
+    df = long_frame(log)
+    with atomic_path(target) as tmp:
+        if target.suffix.lower() == ".parquet":
+            write_parquet(df, tmp, {"palletrone": _meta_json(log)})
+        elif target.suffix.lower() == ".csv":
+            df.to_csv(tmp, index=False)
+        else:
+            raise OutputError(target, "table output must end in .csv or .parquet")
+    return target
+
+
+def write_parquet(df: pd.DataFrame, path: Path, meta: dict[str, str] | None = None) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(df, preserve_index=False)
+    if meta:
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), **meta})
+    pq.write_table(table, path)
+
+
+def export_stream(log: FlightLog, name: str, out: str | Path) -> Path:
+    """Write one stream as a table with columns ``t_ns`` and its channel names (``.csv`` or ``.parquet``)."""
+    from .writers import atomic_path
+
+    target = Path(out)
+    s = log[name]
+    df = s.to_pandas()
+    suffix = target.suffix.lower()
+    if suffix not in (".csv", ".parquet"):
+        raise OutputError(target, "export output must end in .csv or .parquet")
+    with atomic_path(target) as tmp:
+        if suffix == ".parquet":
+            write_parquet(df, tmp)
+        else:
+            df.to_csv(tmp, index=False)
+    return target
+
+
+def _read_any(path: Path, fmt: str) -> tuple[pd.DataFrame, dict[str, Any]]:
+    try:
+        if fmt == "parquet":
+            import pyarrow.parquet as pq
+
+            table = pq.read_table(path)
+            raw = (table.schema.metadata or {}).get(b"palletrone")
+            meta = json.loads(raw) if raw else {}
+            return table.to_pandas(), meta
+        return pd.read_csv(path, low_memory=False), {}
+    except (OSError, ValueError, pd.errors.ParserError, UnicodeDecodeError) as err:
+        raise CorruptLogError(path, f"cannot read the {fmt} table ({type(err).__name__}: {err})") from err
+    except Exception as err:  # pyarrow raises ArrowInvalid and friends
+        raise CorruptLogError(path, f"cannot read the {fmt} table ({type(err).__name__}: {err})") from err
+
+
+def read_table(path: Path, fmt: str, topic_map: TopicMap | None) -> FlightLog:
+    """Read a CSV/Parquet table: the long layout without a map, a foreign table with one."""
+    df, meta = _read_any(path, fmt)
+    if topic_map is not None:
+        return _read_mapped(path, fmt, df, topic_map)
+    if "stream" in df.columns and "t_ns" in df.columns:
+        return _read_long(path, fmt, df, meta)
+    raise MappingError(path, f"a {fmt} table that is not in the palletrone long layout (columns 'stream', 't_ns', "
+                             f"'<stream>.<channel>') needs --topics with column names; it has columns "
+                             f"{list(df.columns)[:12]}")
+
+
+def _float_col(path: Path, df: pd.DataFrame, col: str) -> np.ndarray[Any, np.dtype[np.float64]]:
+    try:
+        return pd.to_numeric(df[col], errors="raise").to_numpy(dtype=np.float64, na_value=np.nan)
+    except (ValueError, TypeError) as err:
+        raise CorruptLogError(path, f"column {col!r} is not numeric ({err})") from err
+
+
+def _read_long(path: Path, fmt: str, df: pd.DataFrame, meta: dict[str, Any]) -> FlightLog:
+    prov = meta.get("provenance", {})
+    streams: list[Stream] = []
+    names = df["stream"].astype(str)
+    for name in pd.unique(names):
+        if name not in STREAMS:
+            raise CorruptLogError(path, f"unknown stream {name!r} in the 'stream' column")
+        rows = df[names == name]
+        t = pd.to_numeric(rows["t_ns"], errors="coerce")
+        if t.isna().any():
+            raise CorruptLogError(path, f"stream {name!r}: 't_ns' has empty or non-numeric values")
+        cols = {c.split(".", 1)[1]: _float_col(path, rows, c) for c in df.columns if c.startswith(f"{name}.")}
+        p = prov.get(name, {})
+        pv = Provenance(p.get("topic", f"{path.name}:{name}"), p.get("msgtype", ""), p.get("time_source", "column"),
+                        p.get("frame", "NED/FRD"))
+        streams.append(stream_from_columns(name, t.to_numpy(dtype=np.int64), cols, pv))
+    md = meta.get("metadata", {})
+    return FlightLog(streams, LogMetadata(str(path), fmt, md.get("profile", "palletrone-long"),
+                                          () if streams else ("no messages",)))
+
+
+def _read_mapped(path: Path, fmt: str, df: pd.DataFrame, tmap: TopicMap) -> FlightLog:
+    streams: list[Stream] = []
+    for sm in tmap.streams.values():
+        tcol = str(sm.extra.get("time_column", "t_ns"))
+        unit = str(sm.extra.get("time_unit", "ns"))
+        if unit not in UNITS:
+            raise MappingError(path, f"stream {sm.stream!r}: time_unit must be one of {list(UNITS)}, got {unit!r}")
+        if tcol not in df.columns:
+            raise MappingError(path, f"stream {sm.stream!r}: time column {tcol!r} not in the table; it has "
+                                     f"{list(df.columns)[:12]}")
+        fields = dict(sm.fields) or {c: c for c in STREAMS[sm.stream].channels if c in df.columns}
+        missing = [c for c in fields.values() if c not in df.columns]
+        if missing:
+            raise MappingError(path, f"stream {sm.stream!r}: column {missing[0]!r} not in the table")
+        tv = _float_col(path, df, tcol) if unit != "ns" else None
+        if tv is not None:
+            t = np.round(tv * UNITS[unit]).astype(np.int64)
+        else:
+            t = pd.to_numeric(df[tcol], errors="raise").to_numpy(dtype=np.int64)
+        cols = {ch: _float_col(path, df, c) for ch, c in fields.items()}
+        cols = convert_frames(sm.stream, cols, sm.world, sm.body)
+        streams.append(stream_from_columns(sm.stream, t, cols,
+                                           Provenance(f"{path.name}:{tcol}", "", "column", f"{sm.world}/{sm.body}")))
+    return FlightLog(streams, LogMetadata(str(path), fmt, tmap.profile))

@@ -1,0 +1,234 @@
+"""Writers from a :class:`FlightLog` to ROS 2 MCAP (bare ``.mcap``), rosbag2 sqlite3 (``.db3``), ROS 1 ``.bag``,
+CSV and Parquet. Every writer writes to a temporary name beside the target and renames it into place, so a failure
+never leaves a partial file.
+
+ROS formats use the project's own topic layout (:data:`palletrone_logs.mapping.PROJECT_TOPICS`): standard message
+types where one fits, ``palletrone_msgs`` custom types (definitions stored in the file) for the rest. Messages are
+serialized in bulk: one prototype message is serialized by rosbags, its layout computed, and every sample's numbers
+written into a copy of it at their fixed offsets. Header stamps and log times are the samples' ``t_ns``. A channel
+group that a stream lacks but its message type carries is written as NaN (and dropped again when read back).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import OutputError
+from .mapping import DEFAULT_FIELDS, PROJECT_TOPICS
+from .model import FlightLog, Stream
+from .rosmsg import compute_layout
+
+CUSTOM_MSGS: dict[str, str] = {
+    "palletrone_msgs/msg/Actuators": (
+        "std_msgs/Header header\nfloat64[4] thrust\nfloat64[4] servo\nfloat64[] servo_cmd\nfloat64[] pwm\n"),
+    "palletrone_msgs/msg/WrenchEstimate": (
+        "std_msgs/Header header\ngeometry_msgs/Wrench dob\nfloat64 human_fx\nfloat64 human_fy\nfloat64 human_fz\n"
+        "float64 human_tz\n"),
+    "palletrone_msgs/msg/Reference": "std_msgs/Header header\nfloat64 x\nfloat64 y\nfloat64 z\nfloat64 yaw\n",
+    "palletrone_msgs/msg/Mass": "std_msgs/Header header\nfloat64 mass\n",
+    "palletrone_msgs/msg/Battery": "std_msgs/Header header\nfloat64 voltage\n",
+}
+
+ROS_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3", ".bag": "rosbag1"}
+TABLE_SUFFIXES = {".csv": "csv", ".parquet": "parquet"}
+
+
+@contextlib.contextmanager
+def atomic_path(target: Path, directory: bool = False) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success rename it onto ``target``, on failure remove it."""
+    target = Path(target)
+    parent = target.parent if str(target.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(target, f"output directory {parent} does not exist")
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=parent))
+    tmp = tmpdir / target.name
+    try:
+        yield tmp
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        os.replace(tmp, target)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+
+
+def _typestore(ros1: bool) -> Any:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    typs: dict[str, Any] = {}
+    for name, text in CUSTOM_MSGS.items():
+        typs.update(get_types_from_msg(text, name))
+    store.register(typs)
+    return store
+
+
+def _set(obj: Any, path: str, value: Any) -> Any:
+    """Return a copy of the (frozen-dataclass) message ``obj`` with field ``path`` set to ``value``."""
+    import dataclasses
+
+    head, _, rest = path.partition(".")
+    if rest:
+        return dataclasses.replace(obj, **{head: _set(getattr(obj, head), rest, value)})
+    return dataclasses.replace(obj, **{head: value})
+
+
+def _prototype(store: Any, msgtype: str, stream: Stream, ros1: bool) -> Any:
+    """A message of ``msgtype`` with zeros everywhere, sized for ``stream`` (sequences get their lengths)."""
+    from rosbags.interfaces import Nodetype
+
+    def build(mtype: str) -> Any:
+        cls = store.types[mtype]
+        kwargs: dict[str, Any] = {}
+        for fname, (ntype, detail) in store.fielddefs[mtype][1]:
+            if ntype == Nodetype.BASE:
+                kwargs[fname] = "" if detail[0] == "string" else (0.0 if "float" in detail[0] else 0)
+            elif ntype == Nodetype.NAME:
+                kwargs[fname] = build(detail)
+            elif ntype == Nodetype.ARRAY:
+                (_st, sd), length = detail
+                kwargs[fname] = np.zeros(length, dtype=np.float64 if "float" in sd[0] else np.int64).astype(
+                    _np_dtype(sd[0]))
+            else:
+                (_st, sd), _b = detail
+                kwargs[fname] = np.zeros(0, dtype=_np_dtype(sd[0]))
+        return cls(**kwargs)
+
+    msg = build(msgtype)
+    if msgtype == "palletrone_msgs/msg/Actuators":
+        if stream.has("servo_cmd_1"):
+            msg = _set(msg, "servo_cmd", np.zeros(4))
+        if stream.has("pwm_1"):
+            msg = _set(msg, "pwm", np.zeros(8))
+    if msgtype == "sensor_msgs/msg/Imu":
+        cov = np.zeros(9)
+        cov[0] = -1.0  # REP-145: orientation not provided
+        msg = _set(msg, "orientation_covariance", cov)
+        msg = _set(msg, "orientation.w", 1.0)
+    if msgtype == "geometry_msgs/msg/PoseStamped" and not stream.has("qw"):
+        msg = _set(msg, "pose.orientation.w", 1.0)
+    msg = _set(msg, "header.frame_id", "palletrone_frd" if msgtype != "geometry_msgs/msg/PoseStamped" else "ned")
+    return msg
+
+
+def _np_dtype(t: str) -> str:
+    return {"float64": "<f8", "float32": "<f4", "int32": "<i4", "uint32": "<u4", "int64": "<i8", "uint64": "<u8",
+            "uint8": "u1", "int8": "i1", "int16": "<i2", "uint16": "<u2", "bool": "u1", "byte": "u1",
+            "char": "u1"}.get(t, "<f8")
+
+
+def serialize_stream(store: Any, stream: Stream, msgtype: str, ros1: bool) -> NDArray[np.uint8]:
+    """All samples of ``stream`` as serialized messages of ``msgtype``: an (N, L) uint8 array."""
+    proto = _prototype(store, msgtype, stream, ros1)
+    raw = bytes(store.serialize_ros1(proto, msgtype) if ros1 else store.serialize_cdr(proto, msgtype))
+    layout = compute_layout(store, msgtype, raw, "ros1" if ros1 else "cdr")
+    n = len(stream)
+    rows = np.tile(np.frombuffer(raw, np.uint8), (n, 1))
+    t = np.asarray(stream.t_ns, dtype=np.int64)
+    sec = np.floor_divide(t, 1_000_000_000)
+    nsec = t - sec * 1_000_000_000
+    _put(rows, layout.leaves["header.stamp.sec"], sec.astype("<i4"))
+    _put(rows, layout.leaves["header.stamp.nanosec"], nsec.astype("<u4"))
+    fields = DEFAULT_FIELDS[stream.name][msgtype]
+    for ch, path in fields.items():
+        vals = stream[ch] if ch in stream.channels else np.full(n, np.nan)
+        if path.endswith("]"):
+            base, idx = path[:-1].rsplit("[", 1)
+            leaf = layout.leaves[base]
+            if leaf.count == 0:
+                continue
+            sub = type(leaf)(leaf.offset + int(idx) * 8, leaf.dtype, 1, False)
+            _put(rows, sub, vals.astype("<f8"))
+        else:
+            _put(rows, layout.leaves[path], vals.astype(layout.leaves[path].dtype))
+    return rows
+
+
+def _put(rows: NDArray[np.uint8], leaf: Any, vals: NDArray[Any]) -> None:
+    size = np.dtype(leaf.dtype).itemsize
+    rows[:, leaf.offset:leaf.offset + size] = np.ascontiguousarray(vals).view(np.uint8).reshape(-1, size)
+
+
+def write_ros(log: FlightLog, out: str | Path) -> Path:
+    """Write ``log`` as a ROS log chosen by suffix: ``.mcap`` (ROS 2), ``.db3`` (rosbag2 sqlite3), ``.bag`` (ROS 1)."""
+    target = Path(out)
+    kind = ROS_SUFFIXES.get(target.suffix.lower())
+    if kind is None:
+        raise OutputError(target, f"unknown output suffix {target.suffix!r}; use .mcap, .db3 or .bag")
+    ros1 = kind == "rosbag1"
+    store = _typestore(ros1)
+    topics: list[tuple[str, str, NDArray[np.uint8]]] = []
+    times: list[NDArray[np.int64]] = []
+    which: list[NDArray[np.int64]] = []
+    for name, stream in log.items():
+        if len(stream) == 0:
+            continue
+        topic, msgtype = PROJECT_TOPICS[name]
+        if np.any(stream.t_ns < 0):
+            raise OutputError(target, f"stream {name!r} has negative times; ROS logs need t_ns >= 0")
+        topics.append((topic, msgtype, serialize_stream(store, stream, msgtype, ros1)))
+        times.append(np.asarray(stream.t_ns))
+        which.append(np.full(len(stream), len(topics) - 1))
+    all_t = np.concatenate(times) if times else np.zeros(0, np.int64)
+    all_w = np.concatenate(which) if which else np.zeros(0, np.int64)
+    all_i = np.concatenate([np.arange(len(t)) for t in times]) if times else np.zeros(0, np.int64)
+    order = np.argsort(all_t, kind="stable")
+    with atomic_path(target) as tmp:
+        if ros1:
+            from rosbags.rosbag1 import Writer as Writer1
+
+            w1 = Writer1(tmp)
+            w1.open()
+            try:
+                conns = [w1.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
+                _write_all(w1, conns, topics, all_t, all_w, all_i, order)
+            finally:
+                w1.close()
+        else:
+            from rosbags.rosbag2 import StoragePlugin
+            from rosbags.rosbag2 import Writer as Writer2
+
+            bagdir = tmp.parent / "bag"
+            plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
+            w2 = Writer2(bagdir, version=9, storage_plugin=plugin)
+            w2.open()
+            try:
+                conns = [w2.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
+                _write_all(w2, conns, topics, all_t, all_w, all_i, order)
+            finally:
+                w2.close()
+            inner = next(bagdir.glob("*.mcap" if kind == "mcap" else "*.db3"))
+            os.replace(inner, tmp)
+    return target
+
+
+def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, NDArray[np.uint8]]],
+               all_t: NDArray[np.int64], all_w: NDArray[np.int64], all_i: NDArray[np.int64],
+               order: NDArray[np.int64]) -> None:
+    blobs = [[r.tobytes() for r in rows] for _t, _m, rows in topics]
+    write = writer.write
+    for t, w, i in zip(all_t[order].tolist(), all_w[order].tolist(), all_i[order].tolist(), strict=True):
+        write(conns[w], t, blobs[w][i])
+
+
+def write(log: FlightLog, out: str | Path) -> Path:
+    """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet)."""
+    target = Path(out)
+    suffix = target.suffix.lower()
+    if suffix in ROS_SUFFIXES:
+        return write_ros(log, target)
+    if suffix in TABLE_SUFFIXES:
+        from .tabular import write_table
+
+        return write_table(log, target)
+    raise OutputError(target, f"unknown output suffix {suffix!r}; use one of "
+                              f"{', '.join([*ROS_SUFFIXES, *TABLE_SUFFIXES])}")
+

@@ -1,0 +1,1 @@
+"""palletrone replay layer."""
