@@ -21,7 +21,7 @@ review: install
 	$(BIN)/palletrone-logs info
 
 lint: install-dev
-	$(BIN)/ruff check palletrone_logs replay ident dashboards tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/mypy palletrone_logs
 
 test: lint
