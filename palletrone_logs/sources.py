@@ -211,6 +211,7 @@ class McapSource(RawSource):
                 magic = f.read(8)
                 if magic != MCAP_MAGIC:
                     raise CorruptLogError(path, "not an MCAP file (bad magic)")
+                f.seek(0)
                 try:
                     self.summary = SeekingReader(f, validate_crcs=True).get_summary()
                 except (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, UnicodeDecodeError):
@@ -453,6 +454,7 @@ class RosbagsSource(RawSource):
             self._reader_cls = Reader2
             self.encoding = "cdr"
         with self._open() as reader:
+            self.compressed = bool(getattr(reader, "compression_mode", None))
             defs = []
             for c in reader.connections:
                 fmt = getattr(c.msgdef, "format", None)
@@ -496,6 +498,20 @@ class RosbagsSource(RawSource):
         return ctx()
 
     def first_message(self, topic: str) -> bytes | None:
+        db = self._sqlite_file()
+        if db is not None:
+            import sqlite3
+
+            try:
+                con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+                try:
+                    row = con.execute("SELECT m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
+                                      "WHERE t.name = ? ORDER BY m.timestamp, m.id LIMIT 1", (topic,)).fetchone()
+                finally:
+                    con.close()
+            except sqlite3.DatabaseError as err:
+                raise CorruptLogError(self.path, f"the sqlite3 database is damaged ({err})") from err
+            return None if row is None else bytes(row[0])
         with self._open() as reader:
             conns = [c for c in reader.connections if c.topic == topic]
             try:
@@ -507,7 +523,49 @@ class RosbagsSource(RawSource):
                 raise _bag_error(self.path, err) from err
         return None
 
+    def _sqlite_file(self) -> Path | None:
+        """The single uncompressed ``.db3`` behind this source, for direct SQL reads (else ``None``)."""
+        if self.kind != "rosbag2":
+            return None
+        dbs = [self.path] if self.path.is_file() else sorted(self.path.glob("*.db3"))
+        if len(dbs) != 1 or self.compressed:
+            return None
+        return dbs[0]
+
+    def _read_sqlite(self, db: Path, wanted: dict[str, list[str]], force_fallback: bool) -> dict[str, TopicData]:
+        import sqlite3
+
+        decs = {t: self._decoder(t, paths, force_fallback) for t, paths in wanted.items()}
+        times: dict[str, list[NDArray[np.int64]]] = {t: [] for t in wanted}
+        try:
+            con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+            try:
+                ids = {name: tid for tid, name in con.execute("SELECT id, name FROM topics")}
+                for topic in wanted:
+                    if topic not in ids:
+                        continue
+                    cur = con.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? "
+                                      "ORDER BY timestamp, id", (ids[topic],))
+                    while rows := cur.fetchmany(BATCH):
+                        ts, raws = zip(*rows, strict=True)
+                        decs[topic].add_raw(raws)
+                        times[topic].append(np.array(ts, np.int64))
+            finally:
+                con.close()
+        except sqlite3.DatabaseError as err:
+            raise CorruptLogError(self.path, f"the sqlite3 database is damaged ({err})") from err
+        except LayoutError as err:
+            raise CorruptLogError(self.path, str(err)) from err
+        except LogError:
+            raise
+        except Exception as err:
+            raise CorruptLogError(self.path, f"a message does not decode ({type(err).__name__}: {err})") from err
+        return {t: _finish(self.path, t, decs[t], times[t]) for t in wanted}
+
     def read(self, wanted: dict[str, list[str]], force_fallback: bool = False) -> dict[str, TopicData]:
+        db = self._sqlite_file()
+        if db is not None:
+            return self._read_sqlite(db, wanted, force_fallback)
         decs = {t: self._decoder(t, paths, force_fallback) for t, paths in wanted.items()}
         times: dict[str, list[NDArray[np.int64]]] = {t: [] for t in wanted}
         pending: dict[str, list[bytes]] = defaultdict(list)

@@ -199,3 +199,23 @@ def test_wrong_suffix_is_read_by_content(tmp_path: Path) -> None:
     out = write(log, tmp_path / "f.bag")
     renamed = out.rename(tmp_path / "f.mcap")
     assert load(renamed).metadata.format == "rosbag1"
+
+
+def test_mcap_index_path_is_used_and_matches_the_scan(tmp_path: Path, flight: FlightLog,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    from palletrone_logs.sources import McapSource
+
+    out = write(flight, tmp_path / "f.mcap")
+    src = McapSource(out)
+    assert src.summary is not None  # the chunk/message-index path, not the record-by-record scan
+    data = src.read({"/palletrone/imu": ["linear_acceleration.z"]})["/palletrone/imu"]
+    assert data.vectorized == len(flight["imu"]) and data.fallback == 0
+    indexed = load(out)
+    from mcap.reader import SeekingReader
+
+    def no_summary(self: object) -> None:
+        raise ValueError("pretend the summary is damaged")
+
+    monkeypatch.setattr(SeekingReader, "get_summary", no_summary)
+    assert McapSource(out).summary is None
+    assert_same(indexed, load(out))  # the stream-scan fallback gives the same arrays
