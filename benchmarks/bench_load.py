@@ -37,6 +37,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import platform
@@ -44,8 +45,9 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -384,6 +386,64 @@ def profile(path: Path, top: int = 30) -> None:
     stats.sort_stats("cumulative").print_stats(top)
 
 
+@contextlib.contextmanager
+def exclusive(out_dir: Path) -> Iterator[None]:
+    """Hold a lock in ``out_dir`` so that two benchmark runs on this machine never overlap (or share files)."""
+    import fcntl
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with (out_dir / ".bench_load.lock").open("a") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print("another bench_load run holds the lock; waiting for it to finish", flush=True)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def measure(paths: dict[str, Path], repeat: int, out_dir: Path) -> tuple[list[dict[str, Any]], float, set[str]]:
+    """Run the import-only, ours and baseline children; return per-format results, import-only RSS, code hashes."""
+    for p in paths.values():
+        _warm(p)
+    codes = {code_fingerprint()}
+    imports = [run_child("imports") for _ in range(repeat)]
+    codes |= {r["code"] for r in imports}
+    imports_rss = statistics.median(r["maxrss_bytes"] for r in imports)
+    print(f"import-only child: peak RSS {imports_rss / MIB:.0f} MiB", flush=True)
+
+    results: list[dict[str, Any]] = []
+    for fmt, path in paths.items():
+        runs: dict[str, list[dict[str, Any]]] = {"ours": [], "baseline": []}
+        with tempfile.TemporaryDirectory(prefix=".bench_load_dumps_", dir=out_dir) as tmp:
+            dumps = {m: Path(tmp) / f"{fmt}_{m}.npz" for m in runs}
+            for i in range(repeat):
+                for mode in ("ours", "baseline"):  # alternate, so drifting machine load hits both alike
+                    r = run_child(mode, path, dumps[mode] if i == 0 else None)
+                    runs[mode].append(r)
+                    codes.add(r["code"])
+                    print(f"{fmt:5s} {mode:8s} run {i + 1}: {r['seconds']:7.2f} s, {r['messages']:,} messages, "
+                          f"peak RSS {r['maxrss_bytes'] / MIB:.0f} MiB", flush=True)
+            all_equal, differ = compare(dumps["ours"], dumps["baseline"])
+        ours, base = runs["ours"], runs["baseline"]
+        assert ours[0]["messages"] == base[0]["messages"], "ours and the baseline decoded different message counts"
+        results.append({
+            "format": fmt,
+            "messages": ours[0]["messages"],
+            "array_bytes": ours[0]["array_bytes"],
+            "ours_s": statistics.median(r["seconds"] for r in ours),
+            "baseline_s": statistics.median(r["seconds"] for r in base),
+            "ours_rss": statistics.median(r["maxrss_bytes"] for r in ours),
+            "baseline_rss": statistics.median(r["maxrss_bytes"] for r in base),
+            "all_equal": all_equal,
+            "differ": differ,
+        })
+    codes.add(code_fingerprint())
+    return results, imports_rss, codes
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the synthetic flight (default 10)")
@@ -410,51 +470,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.repeat < 1:
         ap.error("--repeat must be at least 1")
     if args.profile:
-        paths = ensure_files(args.out_dir, args.minutes, args.seed, [args.profile], args.regenerate)
-        profile(paths[args.profile])
+        with exclusive(args.out_dir):
+            paths = ensure_files(args.out_dir, args.minutes, args.seed, [args.profile], args.regenerate)
+            profile(paths[args.profile])
         return 0
 
-    paths = ensure_files(args.out_dir, args.minutes, args.seed, formats, args.regenerate)
-    for p in paths.values():
-        _warm(p)
-    codes = {code_fingerprint()}
-    imports = [run_child("imports") for _ in range(args.repeat)]
-    codes |= {r["code"] for r in imports}
-    imports_rss = statistics.median(r["maxrss_bytes"] for r in imports)
-    print(f"import-only child: peak RSS {imports_rss / MIB:.0f} MiB", flush=True)
-
-    results: list[dict[str, Any]] = []
-    for fmt in formats:
-        path = paths[fmt]
-        runs: dict[str, list[dict[str, Any]]] = {"ours": [], "baseline": []}
-        dumps = {m: args.out_dir / f".dump_{fmt}_{m}.npz" for m in runs}
-        try:
-            for i in range(args.repeat):
-                for mode in ("ours", "baseline"):  # alternate, so drifting machine load hits both alike
-                    r = run_child(mode, path, dumps[mode] if i == 0 else None)
-                    runs[mode].append(r)
-                    codes.add(r["code"])
-                    print(f"{fmt:5s} {mode:8s} run {i + 1}: {r['seconds']:7.2f} s, {r['messages']:,} messages, "
-                          f"peak RSS {r['maxrss_bytes'] / MIB:.0f} MiB", flush=True)
-            all_equal, differ = compare(dumps["ours"], dumps["baseline"])
-        finally:
-            for d in dumps.values():
-                d.unlink(missing_ok=True)
-        ours, base = runs["ours"], runs["baseline"]
-        assert ours[0]["messages"] == base[0]["messages"], "ours and the baseline decoded different message counts"
-        results.append({
-            "format": fmt,
-            "messages": ours[0]["messages"],
-            "array_bytes": ours[0]["array_bytes"],
-            "ours_s": statistics.median(r["seconds"] for r in ours),
-            "baseline_s": statistics.median(r["seconds"] for r in base),
-            "ours_rss": statistics.median(r["maxrss_bytes"] for r in ours),
-            "baseline_rss": statistics.median(r["maxrss_bytes"] for r in base),
-            "all_equal": all_equal,
-            "differ": differ,
-        })
-
-    codes.add(code_fingerprint())
+    with exclusive(args.out_dir):
+        paths = ensure_files(args.out_dir, args.minutes, args.seed, formats, args.regenerate)
+        results, imports_rss, codes = measure(paths, args.repeat, args.out_dir)
     if len(codes) > 1:
         print(f"WARNING: palletrone_logs changed during the run (fingerprints {sorted(codes)})", flush=True)
     table = report(results, imports_rss, args, codes)
