@@ -51,7 +51,26 @@ def _two_input_channels(gains: list[FloatArray], qs: list[LowPass], differentiat
 
 
 @dataclass(frozen=True)
-class TranslationalDob:
+class _DobBase:
+    """What both DOBs share: one linear filter from ``u`` (6) = [measurement (3), applied wrench part (3)], body FRD,
+    to the disturbance estimate (3), body FRD; ``step`` and ``run`` use the same coefficients."""
+
+    filter: LinearFilter
+
+    def initial_state(self) -> FloatArray:
+        return self.filter.initial_state()
+
+    def step(self, state: FloatArray, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """One sample: ``u`` (6,) -> estimate (3,) (N for the force DOB, N m for the torque DOB)."""
+        return self.filter.step(state, u)
+
+    def run(self, u: ArrayLike, state: FloatArray | None = None) -> FloatArray:
+        """Whole record: ``u`` (N, 6) -> estimates (N, 3)."""
+        return self.filter.run(u, state)
+
+
+@dataclass(frozen=True)
+class TranslationalDob(_DobBase):
     """Translational DOB, Fig. 3(a): nominal plant ``1/m_bar`` from the IMU specific force.
 
     ``Q_t = diag(Q_t^h, Q_t^h, Q_t^v)`` (relative degree >= 1), discretized with ``params.loop.discretization`` at
@@ -60,7 +79,6 @@ class TranslationalDob:
     """
 
     nominal_mass: float
-    filter: LinearFilter
 
     @classmethod
     def from_params(cls, params: Params) -> TranslationalDob:
@@ -76,20 +94,9 @@ class TranslationalDob:
         """Pack ``f_imu`` (..., 3) m/s^2 and ``force_applied`` (..., 3) N, both body FRD, into ``u`` (..., 6)."""
         return np.concatenate([np.asarray(f_imu, dtype=float), np.asarray(force_applied, dtype=float)], axis=-1)
 
-    def initial_state(self) -> FloatArray:
-        return self.filter.initial_state()
-
-    def step(self, state: FloatArray, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """One sample: ``u`` (6,) -> ``E_f_hat`` (3,) N body FRD."""
-        return self.filter.step(state, u)
-
-    def run(self, u: ArrayLike, state: FloatArray | None = None) -> FloatArray:
-        """Whole record: ``u`` (N, 6) -> ``E_f_hat`` (N, 3) N body FRD."""
-        return self.filter.run(u, state)
-
 
 @dataclass(frozen=True)
-class RotationalDob:
+class RotationalDob(_DobBase):
     """Rotational DOB, Fig. 3(b): nominal plant ``1/(J_bar s)`` from the gyro rate.
 
     ``Q_r = diag(Q_r^r, Q_r^p, Q_r^y)`` has relative degree 2, so ``Q_r J_bar s`` is realised as one strictly proper
@@ -98,7 +105,6 @@ class RotationalDob:
     """
 
     nominal_inertia: FloatArray
-    filter: LinearFilter
 
     @classmethod
     def from_params(cls, params: Params) -> RotationalDob:
@@ -113,14 +119,3 @@ class RotationalDob:
     def inputs(omega: ArrayLike, torque_applied: ArrayLike) -> FloatArray:
         """Pack ``omega`` (..., 3) rad/s and ``torque_applied`` (..., 3) N m, body FRD, into ``u`` (..., 6)."""
         return np.concatenate([np.asarray(omega, dtype=float), np.asarray(torque_applied, dtype=float)], axis=-1)
-
-    def initial_state(self) -> FloatArray:
-        return self.filter.initial_state()
-
-    def step(self, state: FloatArray, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
-        """One sample: ``u`` (6,) -> ``E_t_hat`` (3,) N m body FRD."""
-        return self.filter.step(state, u)
-
-    def run(self, u: ArrayLike, state: FloatArray | None = None) -> FloatArray:
-        """Whole record: ``u`` (N, 6) -> ``E_t_hat`` (N, 3) N m body FRD."""
-        return self.filter.run(u, state)
