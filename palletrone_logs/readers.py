@@ -32,7 +32,8 @@ from .mapping import (
     required_paths,
 )
 from .model import FlightLog, LogMetadata, Stream
-from .sources import McapSource, RawSource, RosbagsSource
+from .sources import McapSource, RawSource
+from .sources_native import Ros1BagSource, open_sqlite
 
 MAGICS: dict[bytes, str] = {
     b"\x89MCAP0\r\n": "mcap",
@@ -159,8 +160,9 @@ class RosbagReader:
         return head.startswith(self.magic)
 
     def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
-        kind = "rosbag1" if self.name == "rosbag1" else "rosbag2"
-        return load_from_source(RosbagsSource(path, kind), topic_map, self.name, force_fallback)
+        if self.name == "rosbag1":
+            return load_from_source(Ros1BagSource(path), topic_map, self.name, force_fallback)
+        return load_from_source(open_sqlite(path), topic_map, self.name, force_fallback)
 
 
 @dataclass
@@ -176,7 +178,7 @@ class Rosbag2DirReader:
             log = load_from_source(McapSource(mcaps[0]), topic_map, "rosbag2-mcap", force_fallback)
             return FlightLog(dict(log), LogMetadata(str(path), "rosbag2-mcap", log.metadata.profile,
                                                     log.metadata.notes))
-        return load_from_source(RosbagsSource(path, "rosbag2"), topic_map, "rosbag2-sqlite3", force_fallback)
+        return load_from_source(open_sqlite(path), topic_map, "rosbag2-sqlite3", force_fallback)
 
 
 @dataclass

@@ -5,8 +5,9 @@
   sliced out per channel with numpy, so a fixed-layout topic never passes through a per-message Python loop. Files
   without a usable index are scanned record by record with the ``mcap`` library's stream reader instead.
   Channels may be ROS 2 CDR, ROS 1, or JSON encoded.
-* ROS 1 ``.bag`` and rosbag2 sqlite3 (``.db3`` or a directory): rosbags readers for raw bytes, batched into the same
-  vectorized decoder.
+* ROS 1 ``.bag`` and uncompressed rosbag2 sqlite3: our own readers in :mod:`palletrone_logs.sources_native`.
+* Compressed or multi-file rosbag2 sqlite3 bags: rosbags' reader for raw bytes (:class:`RosbagsSource`), batched into
+  the same vectorized decoder.
 
 Message definitions always come from the file itself (custom types included), registered in a fresh rosbags typestore.
 """
@@ -187,6 +188,17 @@ def _finish(path: Path, topic: str, dec: TopicDecoder | _JsonDecoder, times: lis
         raise CorruptLogError(path, f"topic {topic}: {err}") from err
     t = np.concatenate(times).astype(np.int64) if times else np.zeros(0, np.int64)
     return TopicData(t, fields, dec.vectorized, dec.fallback)
+
+
+def _feed_slices(dec: TopicDecoder | _JsonDecoder, ub: NDArray[np.uint8], start: NDArray[np.int64],
+                 length: NDArray[np.int64]) -> None:
+    """Feed the messages ``ub[start:start+length]`` to ``dec``: one (m, L) view when they all have one length."""
+    if len(start) == 0:
+        return
+    if isinstance(dec, TopicDecoder) and bool(np.all(length == length[0])) and length[0] > 0:
+        dec.add_rows(np.lib.stride_tricks.sliding_window_view(ub, int(length[0]))[start])
+    else:
+        dec.add_raw([ub[a:a + n].tobytes() for a, n in zip(start.tolist(), length.tolist(), strict=True)])
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -424,15 +436,11 @@ class McapSource(RawSource):
         lens = np.lib.stride_tricks.sliding_window_view(ub, 8)[o + 1].copy().view("<u8")[:, 0].astype(np.int64) - 22
         if bool(np.any(ub[o] != 0x05)) or bool(np.any(lens < 0)) or bool(np.any(o + 31 + lens > ub.shape[0])):
             raise CorruptLogError(self.path, "message index points at no message, or a message runs past its chunk")
-        if isinstance(dec, TopicDecoder) and bool(np.all(lens == lens[0])) and lens[0] > 0:
-            rows = np.lib.stride_tricks.sliding_window_view(ub, int(lens[0]))[o + 31]
-            dec.add_rows(rows)
-        else:
-            dec.add_raw([ub[a + 31:a + 31 + n].tobytes() for a, n in zip(o.tolist(), lens.tolist(), strict=True)])
+        _feed_slices(dec, ub, o + 31, lens)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
-# rosbags-backed: ROS 1 bag, rosbag2 sqlite3 / directory
+# rosbags-backed: compressed or multi-file rosbag2 sqlite3 (and ROS 1, as the tests' independent reference)
 
 
 class RosbagsSource(RawSource):
@@ -454,7 +462,6 @@ class RosbagsSource(RawSource):
             self._reader_cls = Reader2
             self.encoding = "cdr"
         with self._open() as reader:
-            self.compressed = bool(getattr(reader, "compression_mode", None))
             defs = []
             for c in reader.connections:
                 fmt = getattr(c.msgdef, "format", None)
@@ -498,20 +505,6 @@ class RosbagsSource(RawSource):
         return ctx()
 
     def first_message(self, topic: str) -> bytes | None:
-        db = self._sqlite_file()
-        if db is not None:
-            import sqlite3
-
-            try:
-                con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-                try:
-                    row = con.execute("SELECT m.data FROM messages m JOIN topics t ON m.topic_id = t.id "
-                                      "WHERE t.name = ? ORDER BY m.timestamp, m.id LIMIT 1", (topic,)).fetchone()
-                finally:
-                    con.close()
-            except sqlite3.DatabaseError as err:
-                raise CorruptLogError(self.path, f"the sqlite3 database is damaged ({err})") from err
-            return None if row is None else bytes(row[0])
         with self._open() as reader:
             conns = [c for c in reader.connections if c.topic == topic]
             try:
@@ -523,49 +516,7 @@ class RosbagsSource(RawSource):
                 raise _bag_error(self.path, err) from err
         return None
 
-    def _sqlite_file(self) -> Path | None:
-        """The single uncompressed ``.db3`` behind this source, for direct SQL reads (else ``None``)."""
-        if self.kind != "rosbag2":
-            return None
-        dbs = [self.path] if self.path.is_file() else sorted(self.path.glob("*.db3"))
-        if len(dbs) != 1 or self.compressed:
-            return None
-        return dbs[0]
-
-    def _read_sqlite(self, db: Path, wanted: dict[str, list[str]], force_fallback: bool) -> dict[str, TopicData]:
-        import sqlite3
-
-        decs = {t: self._decoder(t, paths, force_fallback) for t, paths in wanted.items()}
-        times: dict[str, list[NDArray[np.int64]]] = {t: [] for t in wanted}
-        try:
-            con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
-            try:
-                ids = {name: tid for tid, name in con.execute("SELECT id, name FROM topics")}
-                for topic in wanted:
-                    if topic not in ids:
-                        continue
-                    cur = con.execute("SELECT timestamp, data FROM messages WHERE topic_id = ? "
-                                      "ORDER BY timestamp, id", (ids[topic],))
-                    while rows := cur.fetchmany(BATCH):
-                        ts, raws = zip(*rows, strict=True)
-                        decs[topic].add_raw(raws)
-                        times[topic].append(np.array(ts, np.int64))
-            finally:
-                con.close()
-        except sqlite3.DatabaseError as err:
-            raise CorruptLogError(self.path, f"the sqlite3 database is damaged ({err})") from err
-        except LayoutError as err:
-            raise CorruptLogError(self.path, str(err)) from err
-        except LogError:
-            raise
-        except Exception as err:
-            raise CorruptLogError(self.path, f"a message does not decode ({type(err).__name__}: {err})") from err
-        return {t: _finish(self.path, t, decs[t], times[t]) for t in wanted}
-
     def read(self, wanted: dict[str, list[str]], force_fallback: bool = False) -> dict[str, TopicData]:
-        db = self._sqlite_file()
-        if db is not None:
-            return self._read_sqlite(db, wanted, force_fallback)
         decs = {t: self._decoder(t, paths, force_fallback) for t, paths in wanted.items()}
         times: dict[str, list[NDArray[np.int64]]] = {t: [] for t in wanted}
         pending: dict[str, list[bytes]] = defaultdict(list)
