@@ -294,6 +294,15 @@ def required_paths(sm: StreamMap, msgtype: str, leaves: dict[str, Any], json_key
             out[ch] = f"data[{i}]"
     if sm.fields:
         out.update(sm.fields)
+    if out and leaves:
+        for ch, p in out.items():
+            if _leaf_ok(leaves, p):
+                continue
+            base = p[:-1].rsplit("[", 1)[0] if p.endswith("]") else p
+            if ch in sm.columns and base in leaves:
+                raise MappingError(path, f"stream {sm.stream!r}: column {sm.columns[ch]} is out of range; topic "
+                                         f"{sm.topic} has {leaves[base].count} columns")
+            raise MappingError(path, f"stream {sm.stream!r}: topic {sm.topic} ({msgtype}) has no numeric field {p!r}")
     if not out:
         defaults = DEFAULT_FIELDS.get(sm.stream, {}).get(msgtype)
         if defaults is None and json_keys is not None:
@@ -335,7 +344,7 @@ def _leaf_ok(leaves: dict[str, Any], path: str) -> bool:
     if path.endswith("]"):
         base, idx = path[:-1].rsplit("[", 1)
         leaf = leaves.get(base)
-        return leaf is not None and (leaf.count > int(idx) or leaf.count == 0 or leaf.is_array)
+        return leaf is not None and leaf.is_array and int(idx) < leaf.count
     return False
 
 
@@ -413,7 +422,7 @@ def build_stream(sm: StreamMap, msgtype: str, data: TopicData, paths: dict[str, 
         q = frames.euler_zyx_to_quat(r, p_, y)
         for i, c in enumerate(("qw", "qx", "qy", "qz")):
             cols[c] = q[:, i]
-    cols = convert_frames(sm.stream, cols, sm.world, sm.body, msgtype)
+    cols = convert_frames(sm.stream, cols, sm.world, sm.body)
     if sm.drop_nan_groups and len(t):
         for group in STREAMS[sm.stream].groups:
             if all(c in cols and bool(np.all(np.isnan(cols[c]))) for c in group):
@@ -424,7 +433,7 @@ def build_stream(sm: StreamMap, msgtype: str, data: TopicData, paths: dict[str, 
 
 
 def convert_frames(stream: str, cols: dict[str, NDArray[np.float64]], world: frames.WorldFrame,
-                   body: frames.BodyFrame, msgtype: str = "") -> dict[str, NDArray[np.float64]]:
+                   body: frames.BodyFrame) -> dict[str, NDArray[np.float64]]:
     """Convert named columns of ``stream`` from (world, body) source frames to NED/FRD (new arrays)."""
     out = dict(cols)
     if world == "NED" and body == "FRD":

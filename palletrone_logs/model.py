@@ -251,12 +251,16 @@ def stream_from_columns(
     columns: Mapping[str, NDArray[np.float64]],
     provenance: Provenance,
 ) -> Stream:
-    """Build a :class:`Stream` from named (N,) columns, keeping whole groups that are present, in canonical order."""
+    """Build a :class:`Stream` from named (N,) columns in canonical order.
+
+    A channel group of which only some channels are given (a topic map naming ``thrust_1`` and ``thrust_2`` only) is
+    kept whole, its missing channels NaN.
+    """
     spec = STREAMS[name]
-    chans = [c for g in spec.groups if all(c in columns for c in g) for c in g]
+    chans = [c for g in spec.groups if any(c in columns for c in g) for c in g]
     n = t_ns.shape[0]
     data = np.empty((n, len(chans)))
     for i, c in enumerate(chans):
-        data[:, i] = columns[c]
+        data[:, i] = columns.get(c, np.nan)
     return Stream(name, t_ns, data, tuple(chans), provenance)
 

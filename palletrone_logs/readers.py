@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from .errors import CorruptLogError, LogError, LogNotFoundError, MappingError, UnknownFormatError
+from .errors import CorruptLogError, LogError, LogNotFoundError, MappingError, SchemaError, UnknownFormatError
 from .mapping import (
     TopicMap,
     auto_map,
@@ -85,19 +85,6 @@ def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
         else:
             leaves = src.field_leaves(sm.topic)
         paths = required_paths(sm, info.msgtype, leaves, json_first, path)
-        if leaves:
-            from .mapping import _leaf_ok
-
-            bad = [p for p in paths.values() if not _leaf_ok(leaves, p)]
-            if bad:
-                raise MappingError(path, f"stream {sm.stream!r}: topic {sm.topic} ({info.msgtype}) has no numeric "
-                                         f"field {bad[0]!r}")
-            for p in paths.values():
-                if p.endswith("]") and sm.columns:
-                    base, idx = p[:-1].rsplit("[", 1)
-                    if leaves[base].count <= int(idx):
-                        raise MappingError(path, f"stream {sm.stream!r}: column {idx} is out of range; topic "
-                                                 f"{sm.topic} has {leaves[base].count} columns")
         paths_e = {f"_e{i}": f"data[{i}]" for i in (sm.euler or ())}
         if sm.delta_column is not None:
             paths_e["_dt"] = f"data[{sm.delta_column}]"
@@ -257,6 +244,8 @@ def load(path: str | Path, topics: str | Path | TopicMap | None = None, *,
         return reader.load(p, tmap, force_fallback=force_fallback)
     except LogError:
         raise
+    except SchemaError as err:  # a map or a file that gives streams the model does not accept
+        raise MappingError(p, str(err)) from err
     except MemoryError as err:
         raise CorruptLogError(p, "the file asks for more memory than it can hold (corrupt sizes?)") from err
     except (ValueError, KeyError, IndexError, OSError, EOFError, UnicodeDecodeError, OverflowError) as err:

@@ -81,7 +81,7 @@ def _set(obj: Any, path: str, value: Any) -> Any:
     return dataclasses.replace(obj, **{head: value})
 
 
-def _prototype(store: Any, msgtype: str, stream: Stream, ros1: bool) -> Any:
+def _prototype(store: Any, msgtype: str, stream: Stream) -> Any:
     """A message of ``msgtype`` with zeros everywhere, sized for ``stream`` (sequences get their lengths)."""
     from rosbags.interfaces import Nodetype
 
@@ -127,7 +127,7 @@ def _np_dtype(t: str) -> str:
 
 def serialize_stream(store: Any, stream: Stream, msgtype: str, ros1: bool) -> NDArray[np.uint8]:
     """All samples of ``stream`` as serialized messages of ``msgtype``: an (N, L) uint8 array."""
-    proto = _prototype(store, msgtype, stream, ros1)
+    proto = _prototype(store, msgtype, stream)
     raw = bytes(store.serialize_ros1(proto, msgtype) if ros1 else store.serialize_cdr(proto, msgtype))
     layout = compute_layout(store, msgtype, raw, "ros1" if ros1 else "cdr")
     n = len(stream)

@@ -138,3 +138,10 @@ def test_failed_convert_leaves_no_output(tmp_path: Path, written: dict[str, Path
     assert main(["convert", str(broken), "-o", str(target)]) == 2
     assert not target.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["b.mcap"]  # no temporary leftovers either
+
+
+def test_topic_map_column_out_of_range(tmp_path: Path, lab_bags: Path) -> None:
+    m = tmp_path / "cols.toml"
+    m.write_text('[streams.actuators]\ntopic = "/data_log"\ncolumns = { thrust_1 = 500 }\n')
+    with pytest.raises(MappingError, match="column 500 is out of range; topic /data_log has 93 columns"):
+        load(lab_bags / "_2023-10-17-16-54-45.bag", m)

@@ -219,3 +219,12 @@ def test_mcap_index_path_is_used_and_matches_the_scan(tmp_path: Path, flight: Fl
     monkeypatch.setattr(SeekingReader, "get_summary", no_summary)
     assert McapSource(out).summary is None
     assert_same(indexed, load(out))  # the stream-scan fallback gives the same arrays
+
+
+def test_partial_group_from_the_issue_example_map(tmp_path: Path, lab_bags: Path) -> None:
+    m = tmp_path / "t.toml"
+    m.write_text('[streams.actuators]\ntopic = "/data_log"\ncolumns = { thrust_1 = 34, thrust_2 = 35 }\n')
+    log = load(lab_bags / "_2023-10-11-14-35-54.bag", m)
+    act = log["actuators"]
+    assert act.channels == ("thrust_1", "thrust_2", "thrust_3", "thrust_4")
+    assert np.isnan(act["thrust_3"]).all() and np.nanmax(act["thrust_1"]) > 10  # README: ~15 N per motor
