@@ -157,8 +157,10 @@ def _put(rows: NDArray[np.uint8], leaf: Any, vals: NDArray[Any]) -> None:
     rows[:, leaf.offset:leaf.offset + size] = np.ascontiguousarray(vals).view(np.uint8).reshape(-1, size)
 
 
-def write_ros(log: FlightLog, out: str | Path) -> Path:
-    """Write ``log`` as a ROS log chosen by suffix: ``.mcap`` (ROS 2), ``.db3`` (rosbag2 sqlite3), ``.bag`` (ROS 1)."""
+def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False) -> Path:
+    """Write ``log`` as a ROS log chosen by suffix: ``.mcap`` (ROS 2), ``.db3`` (rosbag2 sqlite3), ``.bag`` (ROS 1).
+
+    ``compress``: zstd chunks for MCAP, lz4 chunks for ROS 1 (sqlite3 stays uncompressed)."""
     target = Path(out)
     kind = ROS_SUFFIXES.get(target.suffix.lower())
     if kind is None:
@@ -186,6 +188,8 @@ def write_ros(log: FlightLog, out: str | Path) -> Path:
             from rosbags.rosbag1 import Writer as Writer1
 
             w1 = Writer1(tmp)
+            if compress:
+                w1.set_compression(Writer1.CompressionFormat.LZ4)
             w1.open()
             try:
                 conns = [w1.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
@@ -199,6 +203,10 @@ def write_ros(log: FlightLog, out: str | Path) -> Path:
             bagdir = tmp.parent / "bag"
             plugin = StoragePlugin.MCAP if kind == "mcap" else StoragePlugin.SQLITE3
             w2 = Writer2(bagdir, version=9, storage_plugin=plugin)
+            if compress and kind == "mcap":
+                from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
+
+                w2.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             w2.open()
             try:
                 conns = [w2.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
@@ -219,12 +227,14 @@ def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, NDArr
         write(conns[w], t, blobs[w][i])
 
 
-def write(log: FlightLog, out: str | Path) -> Path:
-    """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet)."""
+def write(log: FlightLog, out: str | Path, *, compress: bool = False) -> Path:
+    """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet).
+
+    ``compress`` applies to the ROS formats (see :func:`write_ros`)."""
     target = Path(out)
     suffix = target.suffix.lower()
     if suffix in ROS_SUFFIXES:
-        return write_ros(log, target)
+        return write_ros(log, target, compress=compress)
     if suffix in TABLE_SUFFIXES:
         from .tabular import write_table
 
