@@ -23,12 +23,14 @@ review: install
 lint: install-dev
 	$(BIN)/ruff check .
 	$(BIN)/mypy palletrone_logs
+	$(BIN)/mypy replay ident
 
 test: lint
 	$(BIN)/python -m pytest -q tests
 
 bench: install-dev
 	$(BIN)/python benchmarks/bench_load.py --markdown benchmarks/out/load.md
+	$(BIN)/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -5,7 +5,7 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
-DEFAULT_SAMPLE = "lab-2023-10-17.bag"  # until the simulator's sample flights exist (see sample_logs/README.md)
+DEFAULT_SAMPLE = "exp3-cargo.mcap"  # the paper's experiment 3 (Fig. 9), simulated; see sample_logs/README.md
 
 
 def sample_dir() -> Path:

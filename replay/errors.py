@@ -5,11 +5,21 @@ Each subclasses a builtin so callers can catch either the specific or the generi
 
 from __future__ import annotations
 
-__all__ = ["ParameterError", "ReplayError"]
+from palletrone_logs.errors import PalletroneError
+
+__all__ = ["MissingStreamError", "ParameterError", "ReplayError"]
 
 
-class ReplayError(Exception):
-    """Base class of every error raised by :mod:`replay`."""
+class ReplayError(PalletroneError):
+    """Base class of every error raised by :mod:`replay` (a :class:`PalletroneError`, so every CLI prints it as one
+    line)."""
+
+
+class MissingStreamError(ReplayError, KeyError):
+    """A log lacks a stream an operation needs; the message names the stream and the file."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class ParameterError(ReplayError, ValueError):

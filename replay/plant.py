@@ -12,13 +12,18 @@ Forces: the allocation's forward map gives ``F_p`` and the torque about the body
 Cargo (:class:`Cargo`) adds a point mass on the body: total mass, CoM and inertia (parallel-axis theorem) change.
 
 Sensors (:class:`Measurement`): IMU at the CoM, specific force ``F/m`` (body FRD, ``(0, 0, -g)`` at rest) and gyro,
-each with a constant bias and white noise from a seeded ``numpy.random.Generator``; IMU attitude with noise; pose
-(body-origin position and velocity, world NED) at ``pose_rate_hz`` with ``pose_latency_s`` latency.
+each with a constant bias and white noise; IMU attitude with noise; pose (body-origin position and velocity, world
+NED) at ``pose_rate_hz`` with ``pose_latency_s`` latency.
+
+Noise has a fixed layout, :data:`NOISE_LAYOUT`: 15 values per sample (accel, gyro, attitude, position, velocity,
+3 each), standard normals scaled by :attr:`Plant.noise_std`. :meth:`Plant.draw_noise` draws a whole run at once,
+``rng.standard_normal((n, 15)) * noise_std``, so any implementation given that array uses the same noise; the
+layout does not depend on which standard deviations are zero.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
@@ -28,10 +33,13 @@ from replay.blocks.allocation import Allocator
 from replay.params import Params
 from replay.rotations import euler_from_matrix, matrix_from_quat, quat_multiply
 
-__all__ = ["Cargo", "Measurement", "Plant", "PlantState"]
+__all__ = ["NOISE_LAYOUT", "Cargo", "Measurement", "Plant", "PlantState"]
 
 FloatArray = NDArray[np.float64]
 _Rigid = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # p, v, q, omega
+
+NOISE_LAYOUT: tuple[str, ...] = ("accel", "gyro", "attitude", "position", "velocity")
+"""Columns of one sample of sensor noise, 3 each (accel x, y, z, then gyro x, y, z, ...): 15 values."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +136,36 @@ class Plant:
             pose_latency_steps=0 if ideal else round(sen.pose_latency_s / dt),
         )
 
+    def reloaded(self, params: Params, cargo: Cargo | None) -> Plant:
+        """This plant's sensors and integration on the body of ``params`` carrying ``cargo`` (``None``: unloaded)."""
+        return replace(
+            Plant.from_params(params, cargo, substeps=self.substeps),
+            accel_bias=self.accel_bias,
+            gyro_bias=self.gyro_bias,
+            accel_std=self.accel_std,
+            gyro_std=self.gyro_std,
+            attitude_std=self.attitude_std,
+            position_std=self.position_std,
+            velocity_std=self.velocity_std,
+            pose_latency_steps=self.pose_latency_steps,
+        )
+
+    def transfer_state(self, new: Plant, state: PlantState) -> PlantState:
+        """``state`` of this plant as a state of ``new``: the body origin and its velocity stay where they are, the
+        CoM moves with the new mass distribution."""
+        R = matrix_from_quat(state.q)
+        origin = state.p - R @ self.com
+        v_origin = state.v + R @ np.cross(state.omega, -self.com)
+        p = origin + R @ new.com
+        v = v_origin + R @ np.cross(state.omega, new.com)
+        return state._replace(p=p, v=v)
+
+    def with_cargo(self, params: Params, cargo: Cargo | None, state: PlantState) -> tuple[Plant, PlantState]:
+        """This plant with ``cargo`` loaded (or removed) at ``state``: the body origin and its velocity stay where
+        they are, the CoM moves with the new mass distribution (cargo placed gently, no impulse)."""
+        new = self.reloaded(params, cargo)
+        return new, self.transfer_state(new, state)
+
     # -- state --------------------------------------------------------------------------------------------------------
 
     def hover_state(self, position: ArrayLike = (0.0, 0.0, 0.0), yaw: float = 0.0) -> PlantState:
@@ -144,15 +182,27 @@ class Plant:
 
     # -- dynamics -----------------------------------------------------------------------------------------------------
 
-    def body_wrench(self, thrust: ArrayLike, tilt: ArrayLike, human: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def lag_factors(self) -> tuple[float, float, float]:
+        """Sub-step ``h`` s and the exact ZOH factors ``1 - exp(-h/tau)`` of the motor and servo lags."""
+        h = self.dt / self.substeps
+        a_m = 1.0 - float(np.exp(-h / self.motor_tau)) if self.motor_tau > 0 else 1.0
+        a_s = 1.0 - float(np.exp(-h / self.servo_tau)) if self.servo_tau > 0 else 1.0
+        return h, a_m, a_s
+
+    def body_wrench(
+        self, thrust: ArrayLike, tilt: ArrayLike, human: ArrayLike, external: ArrayLike | None = None
+    ) -> tuple[FloatArray, FloatArray]:
         """Total force ``F`` (N) and torque about the CoM ``T`` (N m), body FRD (Eq. 2).
 
-        ``human`` (6,) = ``(H_f, H_t)`` body FRD, applied at the handle.
+        ``human`` (6,) = ``(H_f, H_t)`` body FRD, applied at the handle; ``external`` (3,) N body FRD, a force that
+        acts at the CoM (wind, a tether), i.e. one that is *not* applied at the handle.
         """
         W = self.allocator.forward(thrust, tilt)
         F_p, T_o = W[:3], W[3:]
         H_f, H_t = np.asarray(human[:3], dtype=float), np.asarray(human[3:], dtype=float)  # type: ignore[index]
         F = F_p + H_f  # Eq. (2)
+        if external is not None:
+            F = F + np.asarray(external, dtype=float)
         T = T_o - np.cross(self.com, F_p) + H_t + np.cross(self.handle - self.com, H_f)  # Eq. (2)
         return F, T
 
@@ -177,16 +227,23 @@ class Plant:
         p, v, q, w = (s[i] + h / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]) for i in range(4))
         return p, v, q / np.linalg.norm(q), w
 
-    def step(self, state: PlantState, thrust_cmd: ArrayLike, tilt_cmd: ArrayLike, human: ArrayLike) -> PlantState:
-        """Advance one control period ``dt`` with commands held (ZOH) and the human wrench (6,) body FRD held."""
-        h = self.dt / self.substeps
-        a_m = 1.0 - np.exp(-h / self.motor_tau) if self.motor_tau > 0 else 1.0
-        a_s = 1.0 - np.exp(-h / self.servo_tau) if self.servo_tau > 0 else 1.0
+    def step(
+        self,
+        state: PlantState,
+        thrust_cmd: ArrayLike,
+        tilt_cmd: ArrayLike,
+        human: ArrayLike,
+        external_world: ArrayLike | None = None,
+    ) -> PlantState:
+        """Advance one control period ``dt`` with commands held (ZOH), the human wrench (6,) body FRD held, and an
+        optional force ``external_world`` (3,) N world NED at the CoM held (rotated into the body at each sub-step)."""
+        h, a_m, a_s = self.lag_factors()
         F_cmd, th_cmd = np.asarray(thrust_cmd, dtype=float), np.asarray(tilt_cmd, dtype=float)
         thrust, tilt = state.thrust, state.tilt
         s: _Rigid = (state.p, state.v, state.q, state.omega)
         for _ in range(self.substeps):
-            F, T = self.body_wrench(thrust, tilt, human)
+            ext = None if external_world is None else matrix_from_quat(s[2]).T @ np.asarray(external_world, float)
+            F, T = self.body_wrench(thrust, tilt, human, ext)
             s = self._rk4(s, F, T, h)
             thrust = thrust + (F_cmd - thrust) * a_m  # first-order motor lag, exact ZOH update
             tilt = tilt + (th_cmd - tilt) * a_s  # first-order servo lag
@@ -201,17 +258,39 @@ class Plant:
 
     # -- sensors ------------------------------------------------------------------------------------------------------
 
-    def measure(self, state: PlantState, human: ArrayLike, rng: np.random.Generator | None = None) -> Measurement:
-        """Sensor readings at ``state`` (the human wrench (6,) enters the specific force)."""
-        F, _ = self.body_wrench(state.thrust, state.tilt, human)
+    @property
+    def noise_std(self) -> FloatArray:
+        """(15,) standard deviations in :data:`NOISE_LAYOUT` order (m/s^2, rad/s, rad, m, m/s)."""
+        stds = (self.accel_std, self.gyro_std, self.attitude_std, self.position_std, self.velocity_std)
+        return np.repeat(np.asarray(stds, dtype=float), 3)
 
-        def noise(std: float, n: int) -> FloatArray:
-            return rng.normal(0.0, std, n) if (rng is not None and std > 0) else np.zeros(n)
+    def draw_noise(self, rng: np.random.Generator, n: int) -> FloatArray:
+        """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units."""
+        out: FloatArray = rng.standard_normal((n, 3 * len(NOISE_LAYOUT))) * self.noise_std
+        return out
 
-        f_imu = F / self.mass + self.accel_bias + noise(self.accel_std, 3)  # specific force, body FRD
-        gyro = state.omega + self.gyro_bias + noise(self.gyro_std, 3)
-        euler = euler_from_matrix(matrix_from_quat(state.q)) + noise(self.attitude_std, 3)
+    def measure(
+        self,
+        state: PlantState,
+        human: ArrayLike,
+        rng: np.random.Generator | None = None,
+        external_world: ArrayLike | None = None,
+        *,
+        noise: ArrayLike | None = None,
+    ) -> Measurement:
+        """Sensor readings at ``state`` (the human wrench (6,) and any external force enter the specific force).
+
+        ``noise``: this sample's (15,) row of :meth:`draw_noise`; else one row is drawn from ``rng``; else none."""
+        ext = None if external_world is None else matrix_from_quat(state.q).T @ np.asarray(external_world, float)
+        F, _ = self.body_wrench(state.thrust, state.tilt, human, ext)
+        if noise is not None:
+            nz = np.asarray(noise, dtype=float)
+        elif rng is not None:
+            nz = self.draw_noise(rng, 1)[0]
+        else:
+            nz = np.zeros(3 * len(NOISE_LAYOUT))
+        f_imu = F / self.mass + self.accel_bias + nz[0:3]  # specific force, body FRD
+        gyro = state.omega + self.gyro_bias + nz[3:6]
+        euler = euler_from_matrix(matrix_from_quat(state.q)) + nz[6:9]
         pose = state.pose_buffer[0]
-        return Measurement(
-            f_imu, gyro, euler, pose[:3] + noise(self.position_std, 3), pose[3:] + noise(self.velocity_std, 3)
-        )
+        return Measurement(f_imu, gyro, euler, pose[:3] + nz[9:12], pose[3:] + nz[12:15])

@@ -10,11 +10,16 @@ Per control sample k (rate ``params.loop.rate_hz``):
 4. allocation -> rotor thrusts and tilts, held for one period by the plant.
 
 Everything logged is a time series with rows = samples, so every block can be re-run vectorized on the log.
+
+Two engines run this loop (``simulate(..., engine=)``): :func:`run_python`, the reference, steps the blocks and
+:class:`~replay.plant.Plant` in Python (~1 ms per sample); :mod:`replay.fastsim` is the same loop compiled with numba
+(~1 µs per sample), its coefficients read from the same block objects. Both consume one :class:`SimSetup` (inputs as
+arrays, sensor noise drawn up front), so they agree to rounding, noise included.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -30,7 +35,20 @@ from replay.params import Params
 from replay.plant import Cargo, Measurement, Plant, PlantState
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
-__all__ = ["Controller", "ControllerState", "SimResult", "simulate"]
+__all__ = [
+    "ENGINES",
+    "Controller",
+    "ControllerState",
+    "Pulley",
+    "SimResult",
+    "SimSetup",
+    "input_array",
+    "nominal_applied_wrench",
+    "prepare",
+    "resolve_engine",
+    "run_python",
+    "simulate",
+]
 
 FloatArray = NDArray[np.float64]
 HumanInput = Callable[[float], ArrayLike] | ArrayLike | None
@@ -123,21 +141,120 @@ class Controller:
 class SimResult:
     """Simulation log. ``t`` (N,) s; ``signals[name]`` (N, k) per controller signal (see ``Controller.step``), plus
     ``"position"``/``"velocity"`` (N, 3) true CoM, world NED; ``"euler"`` (N, 3) rad true; ``"omega"`` (N, 3) rad/s;
-    ``"human"`` (N, 6) N, N m body FRD; measured ``"f_imu"``, ``"gyro"``, ``"meas_euler"``, ``"meas_position"``,
-    ``"meas_velocity"``. Row k holds the signals computed at ``t[k]``."""
+    ``"human"`` (N, 6) N, N m body FRD; ``"external"`` (N, 3) N world NED at the CoM (wind, tether);
+    ``"tension"`` (N, 1) N; ``"mass"`` (N, 1) kg and ``"com"`` (N, 3) m body FRD (truth, cargo included); actual
+    rotor ``"thrust"`` (N, 4) N and ``"tilt"`` (N, 4) rad; measured ``"f_imu"``, ``"gyro"``, ``"meas_euler"``,
+    ``"meas_position"``, ``"meas_velocity"``. Row k holds the signals computed at ``t[k]``. The numba engine returns
+    each signal as a Fortran-ordered view (every channel contiguous) of one buffer; the views do not overlap."""
 
     t: FloatArray
     signals: dict[str, FloatArray]
     plant: Plant
 
 
-def _human_at(human: HumanInput, k: int, t: float) -> FloatArray:
-    if human is None:
-        return np.zeros(6)
-    if callable(human):
-        return np.asarray(human(t), dtype=float)
-    row: FloatArray = np.asarray(human, dtype=float)[k]
-    return row
+def input_array(signal: HumanInput, n: int, dt: float, width: int, name: str = "input") -> FloatArray:
+    """``signal`` (``None``, a function ``t -> (width,)`` evaluated at ``t = k dt``, or an array with at least ``n``
+    rows) as an (n, width) array: the per-sample values both engines consume."""
+    if signal is None:
+        return np.zeros((n, width))
+    if callable(signal):
+        rows = [np.asarray(signal(k * dt), dtype=float) for k in range(n)]
+        out = np.array(rows, dtype=float).reshape(n, width) if n else np.zeros((0, width))
+    else:
+        arr = np.asarray(signal, dtype=float)
+        if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] < n:
+            raise ValueError(f"{name}: expected an array of shape ({n}, {width}) (one row per sample), got {arr.shape}")
+        out = arr[:n]
+    return np.ascontiguousarray(out, dtype=float)
+
+
+@dataclass(frozen=True)
+class Pulley:
+    """A weight on a tether over a pulley (experiment 2, Fig. 8a): the tether pulls the CoM along ``direction``
+    (world NED unit vector) with tension ``T = m_w (g - a_w)`` while the weight, released from ``drop`` m, falls
+    (its fall ``a_w`` is the vehicle's acceleration along ``direction``); once it has fallen ``drop`` m it rests on
+    the ground and the tether goes slack (``T = 0``). The acceleration is the previous step's (explicit coupling)."""
+
+    mass: float = 1.0
+    drop: float = 0.73
+    direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
+
+
+def nominal_applied_wrench(params: Params) -> FloatArray:
+    """The wrench the controller assumes was applied before its first sample: the allocated nominal hover wrench
+    ``(0, 0, -m_bar g, 0, 0, 0)`` through inverse and forward allocation. A replay computes it from the parameters
+    alone, so an offline replay of a simulated log reproduces the on-board estimates exactly."""
+    alloc = Allocator.from_geometry(params.vehicle.rotors)
+    res = alloc.inverse(np.array([0.0, 0.0, -params.nominal.mass * params.vehicle.gravity, 0.0, 0.0, 0.0]))
+    w: FloatArray = alloc.forward(res.thrust[0], res.tilt[0])
+    return w
+
+
+ENGINES = ("auto", "python", "numba")
+
+
+def resolve_engine(engine: str) -> str:
+    """``"python"`` or ``"numba"``; ``"auto"`` is numba when :mod:`replay.fastsim` (numba) imports, else python."""
+    if engine not in ENGINES:
+        raise ValueError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    if engine == "auto":
+        try:
+            import replay.fastsim  # noqa: F401
+        except ImportError:
+            return "python"
+        return "numba"
+    return engine
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    """Everything a closed-loop run consumes, prepared once for both engines: the initial plant and controller
+    (the single source of every coefficient), per-sample inputs ``human`` (n, 6) and ``external`` (n, 3), cargo
+    events as (sample, cargo) sorted by sample, and the sensor noise (n, 15) drawn up front (``Plant.draw_noise``)."""
+
+    params: Params
+    plant: Plant
+    controller: Controller
+    n: int
+    dt: float
+    human: FloatArray
+    external: FloatArray
+    events: tuple[tuple[int, Cargo | None], ...]
+    pulley: Pulley | None
+    noise: FloatArray
+
+
+def prepare(
+    params: Params,
+    duration: float,
+    *,
+    human: HumanInput = None,
+    cargo: Cargo | None = None,
+    cargo_events: Sequence[tuple[float, Cargo | None]] = (),
+    external: HumanInput = None,
+    pulley: Pulley | None = None,
+    seed: int = 0,
+    ideal_sensors: bool = False,
+    admittance: bool = True,
+) -> SimSetup:
+    """The :class:`SimSetup` of :func:`simulate`'s arguments."""
+    plant = Plant.from_params(params, cargo, ideal_sensors=ideal_sensors)
+    ctrl = Controller.from_params(params, admittance=admittance)
+    n = round(duration * params.loop.rate_hz)
+    dt = params.loop.dt
+    events = tuple(sorted(((round(t / dt), c) for t, c in cargo_events), key=lambda e: e[0]))
+    return SimSetup(
+        params,
+        plant,
+        ctrl,
+        n,
+        dt,
+        input_array(human, n, dt, 6, "human"),
+        input_array(external, n, dt, 3, "external"),
+        events,
+        pulley,
+        plant.draw_noise(np.random.default_rng(seed), n),
+    )
 
 
 def simulate(
@@ -146,25 +263,68 @@ def simulate(
     *,
     human: HumanInput = None,
     cargo: Cargo | None = None,
+    cargo_events: Sequence[tuple[float, Cargo | None]] = (),
+    external: HumanInput = None,
+    pulley: Pulley | None = None,
     seed: int = 0,
     ideal_sensors: bool = False,
     admittance: bool = True,
+    engine: str = "auto",
 ) -> SimResult:
     """Run the closed loop for ``duration`` s from hover at the origin.
 
     ``human``: ``None``, a function ``t -> (6,)`` or an array (N, 6) of ``(H_f, H_t)`` N, N m body FRD at the handle.
+    ``cargo``: loaded from the start; ``cargo_events``: ``(t_s, cargo)`` from that time on (``None`` unloads).
+    ``external``: a force at the CoM, not at the handle — ``None``, ``t -> (3,)`` or (N, 3), N world NED (wind).
+    ``pulley``: a tethered weight (:class:`Pulley`), a force at the CoM as well.
+    ``seed``: the sensor noise, drawn up front (:meth:`Plant.draw_noise`), so both engines see the same noise.
+    ``engine``: ``"python"`` (this module, the reference), ``"numba"`` (:mod:`replay.fastsim`, the same loop
+    compiled; agrees with the reference to rounding) or ``"auto"`` (numba when importable).
     """
-    plant = Plant.from_params(params, cargo, ideal_sensors=ideal_sensors)
-    ctrl = Controller.from_params(params, admittance=admittance)
-    rng = np.random.default_rng(seed)
-    n = round(duration * params.loop.rate_hz)
+    resolved = resolve_engine(engine)
+    setup = prepare(
+        params,
+        duration,
+        human=human,
+        cargo=cargo,
+        cargo_events=cargo_events,
+        external=external,
+        pulley=pulley,
+        seed=seed,
+        ideal_sensors=ideal_sensors,
+        admittance=admittance,
+    )
+    if resolved == "numba" and setup.n > 0:
+        from replay.fastsim import run_setup
+
+        return run_setup(setup)
+    return run_python(setup)
+
+
+def run_python(setup: SimSetup) -> SimResult:
+    """The reference closed loop: the blocks' ``step`` and :class:`Plant`, one sample at a time."""
+    params, plant, ctrl, n, dt, pulley = setup.params, setup.plant, setup.controller, setup.n, setup.dt, setup.pulley
+    events = list(setup.events)
     ps: PlantState = plant.hover_state()
-    cs = ctrl.initial_state(np.zeros(4), plant.allocator.forward(ps.thrust, ps.tilt))
+    cs = ctrl.initial_state(np.zeros(4), nominal_applied_wrench(params))
     logs: dict[str, list[FloatArray]] = {}
+    v_prev = ps.v.copy()
+    fallen = 0.0
+    p_start = ps.p.copy()
     for k in range(n):
-        t = k * params.loop.dt
-        h = _human_at(human, k, t)
-        meas = plant.measure(ps, h, rng)
+        while events and events[0][0] <= k:
+            plant, ps = plant.with_cargo(params, events.pop(0)[1], ps)
+        h = setup.human[k]
+        ext = setup.external[k]
+        tension = 0.0
+        if pulley is not None:
+            d = np.asarray(pulley.direction, dtype=float)
+            fallen = float((ps.p - p_start) @ d)
+            a_w = float((ps.v - v_prev) @ d) / dt if k else 0.0
+            if fallen < pulley.drop:
+                tension = max(0.0, pulley.mass * (params.vehicle.gravity - a_w))  # m_w (g - a_w), slack at 0
+            ext = ext + tension * d
+        meas = plant.measure(ps, h, None, ext, noise=setup.noise[k])
         cs, sig = ctrl.step(cs, meas)
         sig = dict(sig)
         sig.update(
@@ -173,6 +333,12 @@ def simulate(
             euler=euler_from_matrix(matrix_from_quat(ps.q)),
             omega=ps.omega,
             human=h,
+            external=ext,
+            tension=np.array([tension]),
+            mass=np.array([plant.mass]),
+            com=plant.com,
+            thrust=ps.thrust,
+            tilt=ps.tilt,
             f_imu=meas.f_imu,
             gyro=meas.gyro,
             meas_euler=meas.euler,
@@ -181,6 +347,7 @@ def simulate(
         )
         for key, val in sig.items():
             logs.setdefault(key, []).append(np.atleast_1d(val))
-        ps = plant.step(ps, sig["thrust_cmd"], sig["tilt_cmd"], h)
-    times: FloatArray = np.arange(n, dtype=float) * params.loop.dt
-    return SimResult(times, {k: np.array(v, dtype=float) for k, v in logs.items()}, plant)
+        v_prev = ps.v.copy()
+        ps = plant.step(ps, sig["thrust_cmd"], sig["tilt_cmd"], h, ext)
+    times: FloatArray = np.arange(n, dtype=float) * dt
+    return SimResult(times, {k: np.array(v, dtype=float).reshape(n, -1) for k, v in logs.items()}, plant)

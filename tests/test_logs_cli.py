@@ -29,7 +29,7 @@ def test_info_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
 def test_info_default_flight_and_text(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["info"]) == 0
     out = capsys.readouterr().out
-    assert "lab-93" in out and "imu" in out
+    assert "exp3-cargo.mcap" in out and "profile project" in out and "human_wrench_truth" in out
 
 
 def test_validate_reports_anomalies(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -97,7 +97,9 @@ def test_pid_output_clamp_is_identical_in_both_paths(paper: Params) -> None:
     e = np.random.default_rng(3).normal(size=(600, 3))
     y = block.run(e)
     assert np.max(np.abs(y[:, :2])) == pytest.approx(0.2)
-    np.testing.assert_allclose(_loop(block, e, block.initial_state()), y, rtol=0, atol=1e-12)
+    # round-off only: at the 1 kHz control rate the unclamped vertical channel reaches ~70 (derivative of white
+    # noise), where 1e-12 absolute is below double precision, so the tolerance is 1e-12 of the signal's scale
+    np.testing.assert_allclose(_loop(block, e, block.initial_state()), y, rtol=0, atol=1e-12 * np.max(np.abs(y)))
 
 
 def test_tustin_and_euler_coefficients_of_first_order_q() -> None:

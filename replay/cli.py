@@ -1,0 +1,229 @@
+"""``palletrone-replay``: simulate the paper's experiments, replay the estimators over a flight, re-simulate a flight
+with other parameters, and analyse stability.
+
+Commands::
+
+    palletrone-replay simulate SCENARIO -o FILE [--format mcap|db3|bag] [--seed N] [--duration S] [--set K=V ...]
+    palletrone-replay estimate LOG [--topics F] [--set K=V ...] [-o OUT.parquet | --json]
+    palletrone-replay whatif LOG --set K=V ... [-o OUT] [--json]
+    palletrone-replay analyze [--set K=V ...] [--json] [--plots DIR]
+
+Every command takes ``--profile NAME|FILE`` (default ``paper``) and ``--set key=value`` overrides.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from palletrone_logs import clikit, load
+from palletrone_logs.errors import OutputError
+from palletrone_logs.samples import default_flight
+from replay.params import Params, apply_overrides, load_profile
+
+PROG = "palletrone-replay"
+
+
+def _params(args: argparse.Namespace, extra: Sequence[str] = ()) -> Params:
+    return apply_overrides(load_profile(args.profile), [*extra, *(args.set or [])])
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default="paper", help="parameter profile name or TOML file (default: paper)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    clikit.add_debug(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from replay.scenarios import SCENARIOS
+
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0] if __doc__ else None)
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("simulate", help="closed-loop simulation of a scenario, written as a flight log")
+    p.add_argument("scenario", choices=list(SCENARIOS))
+    p.add_argument("-o", "--output", required=True, help="output log (.mcap, .db3 or .bag)")
+    p.add_argument("--format", choices=["mcap", "db3", "bag"], help="output format (default: by the suffix)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--duration", type=float, help="seconds (default: the scenario's own)")
+    p.add_argument("--compress", action="store_true", help="compressed chunks (MCAP zstd, ROS 1 lz4)")
+    p.add_argument("--log-rate", type=float, metavar="HZ",
+                   help="keep imu and wrench_cmd at the control rate and log the other streams at HZ (smaller files)")
+    _common(p)
+
+    p = sub.add_parser("estimate", help="recompute DOB, pHRI wrench (Eq. 8) and admittance reference from a log")
+    p.add_argument("log", nargs="?", help="flight log (default: the bundled sample flight)")
+    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
+    out = p.add_mutually_exclusive_group()
+    out.add_argument("-o", "--output", help="write the estimates as OUT.parquet (or .csv)")
+    out.add_argument("--json", action="store_true", help="summary and deviation as JSON")
+    _common(p)
+
+    p = sub.add_parser("whatif", help="re-simulate a flight, driven by its human wrench, with changed parameters")
+    p.add_argument("log", help="flight log")
+    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
+    p.add_argument("-o", "--output", help="the re-simulated flight: .mcap/.db3/.bag (a log) or .parquet/.csv "
+                                          "(trajectories side by side)")
+    p.add_argument("--json", action="store_true", help="the comparison as JSON")
+    p.add_argument("--seed", type=int, default=0)
+    _common(p)
+
+    p = sub.add_parser("analyze", help="Eq. 10-14, Fig. 5: Bode, small gain, pole check, payload limits")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--plots", metavar="DIR", help="write the Fig. 5 PNG plots into DIR")
+    _common(p)
+    return parser
+
+
+# ---------------------------------------------------------------------------------------------------------------------
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    from palletrone_logs.writers import write
+    from replay.scenarios import get_scenario
+    from replay.simlog import run_scenario, to_flight_log
+
+    out = Path(args.output)
+    fmt = args.format or out.suffix.lower().lstrip(".")
+    if fmt not in ("mcap", "db3", "bag"):
+        raise OutputError(out, f"simulate writes .mcap, .db3 or .bag (got {out.suffix or 'no suffix'!r}); "
+                               f"or give --format")
+    if out.suffix.lower().lstrip(".") != fmt:
+        out = out.with_name(out.name + f".{fmt}")
+    sc = get_scenario(args.scenario)
+    params = _params(args, sc.overrides)
+    if args.duration is not None and args.duration <= 0:
+        raise OutputError(out, f"--duration must be positive, got {args.duration}")
+    if args.log_rate is not None and not 0 < args.log_rate <= params.loop.rate_hz:
+        raise OutputError(out, f"--log-rate must be in (0, {params.loop.rate_hz:g}] Hz, got {args.log_rate}")
+    result = run_scenario(sc, params, seed=args.seed, duration=args.duration)
+    notes = (f"scenario {sc.name}: {sc.description}", f"seed {args.seed}", *(f"{k}: {v}" for k, v in sc.notes.items()),
+             *(f"--set {s}" for s in args.set or []))
+    log = to_flight_log(result, params, name=sc.name, notes=notes, aux_rate_hz=args.log_rate)
+    write(log, out, compress=args.compress)
+    print(f"wrote {out}: {sc.name}, {result.t.shape[0]} control steps ({result.t.shape[0] / params.loop.rate_hz:.1f}"
+          f" s at {params.loop.rate_hz:g} Hz), {log.message_count} samples in {len(log)} streams")
+    return clikit.EXIT_OK
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from replay.estimate import estimate, summary
+
+    path = Path(args.log) if args.log else default_flight()
+    log = load(path, args.topics)
+    res = estimate(log, _params(args))
+    if args.output:
+        from palletrone_logs.tabular import write_parquet
+        from palletrone_logs.writers import atomic_path
+
+        target = Path(args.output)
+        if target.suffix.lower() not in (".parquet", ".csv"):
+            raise OutputError(target, "estimate writes .parquet or .csv")
+        with atomic_path(target) as tmp:
+            if target.suffix.lower() == ".parquet":
+                write_parquet(res.table, tmp)
+            else:
+                res.table.to_csv(tmp, index=False)
+        print(f"wrote {target}: {len(res.table)} rows ({', '.join(res.table.columns)})",
+              file=sys.stderr if args.json else sys.stdout)
+    if args.json:
+        print(json.dumps(summary(res), indent=2))
+    elif not args.output:
+        print(format_estimate(path, res))
+    return clikit.EXIT_OK
+
+
+def format_estimate(path: Path, res: Any) -> str:
+    tab = res.table
+    lines = [f"{path}: {len(tab)} samples, applied wrench from {res.wrench_source}"]
+    lines.append(f"  {'channel':<10}{'mean':>10}{'std':>10}{'min':>10}{'max':>10}")
+    for c in tab.columns[1:]:
+        col = tab[c]
+        lines.append(f"  {c:<10}{col.mean():>10.3f}{col.std():>10.3f}{col.min():>10.3f}{col.max():>10.3f}")
+    if res.deviation:
+        lines.append("  deviation from the on-board values (max |replay - on-board|; relative to max |on-board|):")
+        for c, d in res.deviation.items():
+            lines.append(f"    {c:<10} max_abs {d['max_abs']:.3g}  max_rel {d['max_rel']:.3g}")
+    else:
+        lines.append("  the log has no on-board estimates to compare with")
+    for w in res.warnings:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)
+
+
+def cmd_whatif(args: argparse.Namespace) -> int:
+    from replay.whatif import whatif
+
+    if not args.set:
+        raise OutputError(Path(args.log), "whatif needs at least one --set KEY=VALUE to change")
+    log = load(Path(args.log), args.topics)
+    base = load_profile(args.profile)
+    res = whatif(log, base, apply_overrides(base, args.set), seed=args.seed)
+    if args.output:
+        res.write(Path(args.output))
+        print(f"wrote {args.output}", file=sys.stderr if args.json else sys.stdout)
+    print(json.dumps(res.report, indent=2) if args.json else res.format())
+    return clikit.EXIT_OK
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, float | np.floating):
+        f = float(obj)
+        return f if np.isfinite(f) else (None if np.isnan(f) else ("inf" if f > 0 else "-inf"))
+    if isinstance(obj, np.integer | np.bool_):
+        return obj.item()
+    return obj
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    from replay.analysis import analyze, plot_figure5
+
+    params = _params(args)
+    res = analyze(params)
+    paths = plot_figure5(res, args.plots) if args.plots else []
+    if args.json:
+        slim = {k: v for k, v in res.items() if k != "bode"}
+        print(json.dumps(_jsonable(slim), indent=2))
+    else:
+        sg = res["small_gain"]
+        print(f"profile {params.profile}: horizontal loop, m_bar = {params.nominal.mass} kg, "
+              f"m_max = {params.nominal.max_mass_ratio * params.nominal.mass:.3f} kg")
+        print(f"  small gain (Eq. 14): ||S_h||inf = {sg['S_inf']:.4f} at {sg['omega_peak']:.3g} rad/s, "
+              f"1/||Delta_t||inf = {sg['inv_delta_inf']:.4f} -> {'holds' if sg['stable'] else 'VIOLATED'}")
+        for q, d in res["small_gain_by_cutoff"].items():
+            verdict = "holds" if d["stable"] else "violated"
+            print(f"    Q cut-off {q:g} rad/s: ||S_h||inf = {d['S_inf']:.4f} -> {verdict}")
+        capped = " (search cap reached)" if res["poles_capped"] else ""
+        print(f"  exact closed-loop poles stable up to a payload of {res['poles_stable_up_to_kg']:.1f} kg{capped}; "
+              f"over m_bar..m_max: {'stable' if res['poles_stable_m_max'] else 'UNSTABLE'}")
+        print(f"  thrust-limited payload: {res['thrust_limited_payload_kg']:.2f} kg")
+    for pth in paths:
+        print(f"wrote {pth}", file=sys.stderr if args.json else sys.stdout)
+    return clikit.EXIT_OK
+
+
+HANDLERS = {"simulate": cmd_simulate, "estimate": cmd_estimate, "whatif": cmd_whatif, "analyze": cmd_analyze}
+
+
+def handle(args: argparse.Namespace) -> int:
+    return HANDLERS[args.command](args)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return clikit.run(PROG, build_parser(), handle, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""Open-loop replay of the on-board estimators over a recorded flight (vectorized).
+
+From the recorded ``imu`` and the applied wrench, the same blocks the controller runs (``TranslationalDob``,
+``RotationalDob``, :func:`phri_wrench`, ``AdmittanceBlock``) are run over the whole flight with their vectorized
+``run`` — the implementation the simulator steps through, so a simulated log replays to its own on-board numbers.
+
+The applied wrench comes from, in order of preference:
+
+* ``wrench_cmd`` (the wrench sent to allocation): through inverse and forward allocation (saturation included),
+  delayed by one sample as the on-board DOB sees it, the first sample being :func:`nominal_applied_wrench`;
+* ``actuators`` (measured ``thrust_*``, ``servo_*``): through the forward allocation, at the same sample.
+
+Both are resampled onto the IMU's stamps by zero-order hold when their stamps differ. The admittance is rotated by
+the yaw of ``pose`` (held onto the IMU stamps; 0 without pose) and starts from the first ``reference`` sample (else
+the first pose, else the origin).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from palletrone_logs import FlightLog
+from palletrone_logs.frames import quat_to_yaw
+from palletrone_logs.model import Stream
+from replay.blocks.admittance import AdmittanceBlock
+from replay.blocks.allocation import Allocator
+from replay.blocks.dob import RotationalDob, TranslationalDob
+from replay.blocks.wrench import phri_wrench
+from replay.errors import MissingStreamError
+from replay.params import Params
+from replay.sim import nominal_applied_wrench
+
+FloatArray = NDArray[np.float64]
+DOB_CHANNELS = ("dob_fx", "dob_fy", "dob_fz", "dob_tx", "dob_ty", "dob_tz")
+HUMAN_CHANNELS = ("human_fx", "human_fy", "human_fz", "human_tz")
+REF_CHANNELS = ("ref_x", "ref_y", "ref_z", "ref_yaw")
+COLUMNS = ("t_ns", *DOB_CHANNELS, *HUMAN_CHANNELS, *REF_CHANNELS)
+
+
+@dataclass
+class EstimateResult:
+    """``table``: columns :data:`COLUMNS` (body FRD, N and N·m; reference world NED, m and rad), one row per IMU
+    sample. ``wrench_source``: ``"wrench_cmd"`` or ``"actuators"``. ``deviation``: per channel, how far the replay
+    is from the log's ``onboard_estimate`` / ``reference`` (``max_abs``, ``max_rel`` = max |d| / max |on-board|)."""
+
+    table: pd.DataFrame
+    wrench_source: str
+    deviation: dict[str, dict[str, float]] = field(default_factory=dict)
+    warnings: list[str] = field(default_factory=list)
+
+    @property
+    def max_rel_deviation(self) -> float | None:
+        vals = [d["max_rel"] for k, d in self.deviation.items() if not k.startswith("ref_")]
+        return max(vals) if vals else None
+
+
+def hold(src_t: NDArray[np.int64], values: FloatArray, t: NDArray[np.int64]) -> FloatArray:
+    """Zero-order hold of ``values`` (M, k) stamped ``src_t`` (M,) ns onto ``t`` (N,) ns (first value before the
+    first stamp). Identity when the stamps are the same."""
+    if src_t.shape == t.shape and np.array_equal(src_t, t):
+        return np.asarray(values, dtype=float)
+    idx = np.clip(np.searchsorted(src_t, t, side="right") - 1, 0, len(src_t) - 1)
+    return np.asarray(values, dtype=float)[idx]
+
+
+def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[FloatArray, str]:
+    """The wrench (N, 6) N, N·m body FRD that acted at each stamp of ``t``, and which stream it came from."""
+    alloc = Allocator.from_geometry(params.vehicle.rotors)
+    if "wrench_cmd" in log:
+        wc = log["wrench_cmd"]
+        res = alloc.inverse(wc.columns("fx", "fy", "fz", "tx", "ty", "tz"))
+        applied = alloc.forward(res.thrust, res.tilt)
+        prev = np.vstack([nominal_applied_wrench(params)[None, :], applied[:-1]])  # the DOB sees sample k-1
+        return hold(np.asarray(wc.t_ns), prev, t), "wrench_cmd"
+    if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
+        act = log["actuators"]
+        thrust = act.columns(*(f"thrust_{i}" for i in range(1, 5)))
+        servo = act.columns(*(f"servo_{i}" for i in range(1, 5)))
+        return hold(np.asarray(act.t_ns), alloc.forward(thrust, servo), t), "actuators"
+    raise MissingStreamError(f"{log.metadata.source_file}: needs 'wrench_cmd' or 'actuators' (thrust and servo) to "
+                             f"know the applied wrench; the log has {list(log)}")
+
+
+def _imu(log: FlightLog) -> Stream:
+    if "imu" not in log or not log["imu"].has("accel_x", "gyro_x"):
+        have = list(log["imu"].channels) if "imu" in log else "no imu stream"
+        raise MissingStreamError(f"{log.metadata.source_file}: needs 'imu' with accel_* and gyro_* (has {have})")
+    return log["imu"]
+
+
+def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> EstimateResult:
+    """Recompute the DOB estimates, the Eq. (8) wrench and the admittance reference over ``log``.
+
+    ``compare``: also compute the deviation from the log's own ``onboard_estimate`` / ``reference``.
+    """
+    imu = _imu(log)
+    t = np.asarray(imu.t_ns)
+    warnings: list[str] = []
+    if len(t) > 1 and not bool(np.all(np.diff(t) > 0)):
+        warnings.append("imu stamps are not strictly increasing; the filters run in file order")
+    f_imu = imu.columns("accel_x", "accel_y", "accel_z")
+    gyro = imu.columns("gyro_x", "gyro_y", "gyro_z")
+    w, source = applied_wrench(log, params, t)
+    e_f = TranslationalDob.from_params(params).run(TranslationalDob.inputs(f_imu, w[:, :3]))  # Fig. 3(a), Eq. (7)
+    e_t = RotationalDob.from_params(params).run(RotationalDob.inputs(gyro, w[:, 3:]))  # Fig. 3(b)
+    w_hat = phri_wrench(e_f, e_t, params.nominal.handle_arm)  # Eq. (8)
+    if "pose" in log and log["pose"].has("qw"):
+        pose = log["pose"]
+        yaw = hold(np.asarray(pose.t_ns), quat_to_yaw(pose.columns("qw", "qx", "qy", "qz"))[:, None], t)[:, 0]
+    else:
+        yaw = np.zeros(len(t))
+        warnings.append("no pose attitude: the admittance reference is not rotated by yaw")
+    adm = AdmittanceBlock.from_params(params)
+    ref = adm.run(np.column_stack([w_hat, yaw]), adm.initial_state(_origin(log)))[:, :4]  # Eq. (5)-(6)
+    table = pd.DataFrame(np.column_stack([e_f, e_t, w_hat, ref]), columns=list(COLUMNS[1:]))
+    table.insert(0, "t_ns", t)
+    result = EstimateResult(table, source, warnings=warnings)
+    if compare:
+        result.deviation = deviation(log, table)
+    return result
+
+
+def _origin(log: FlightLog) -> FloatArray:
+    if "reference" in log and log["reference"].has("x", "yaw") and len(log["reference"]):
+        return np.asarray(log["reference"].columns("x", "y", "z", "yaw")[0], dtype=float)
+    if "pose" in log and log["pose"].has("qw") and len(log["pose"]):
+        p = log["pose"]
+        yaw = quat_to_yaw(p.columns("qw", "qx", "qy", "qz")[:1])[0]
+        return np.array([*p.columns("x", "y", "z")[0], yaw])
+    return np.zeros(4)
+
+
+def deviation(log: FlightLog, table: pd.DataFrame) -> dict[str, dict[str, float]]:
+    """Per channel: the replay's deviation from the log's own ``onboard_estimate`` and ``reference``."""
+    out: dict[str, dict[str, float]] = {}
+    t = table["t_ns"].to_numpy()
+    pairs: list[tuple[str, str, str]] = []
+    if "onboard_estimate" in log:
+        pairs += [("onboard_estimate", c, c) for c in (*DOB_CHANNELS, *HUMAN_CHANNELS)]
+    if "reference" in log:
+        pairs += [("reference", c, f"ref_{c}") for c in ("x", "y", "z", "yaw")]
+    matched: dict[str, tuple[NDArray[np.int64], NDArray[np.bool_]]] = {}
+    for stream, ch, col in pairs:
+        s = log[stream]
+        if ch not in s.channels or len(s) == 0:
+            continue
+        st = np.asarray(s.t_ns)
+        if stream not in matched:  # once per stream: where its stamps sit among the replay's
+            if st.shape == t.shape and np.array_equal(st, t):
+                matched[stream] = (np.arange(len(t)), np.ones(len(t), dtype=bool))
+            else:
+                ix = np.clip(np.searchsorted(t, st), 0, len(t) - 1)
+                matched[stream] = (ix, t[ix] == st)
+        idx, same = matched[stream]
+        if same.any():  # compare at the on-board samples themselves (a log may keep them at a lower rate)
+            onboard = s[ch][same]
+            d = table[col].to_numpy()[idx[same]] - onboard
+        else:  # other clocks: hold the on-board values onto the replay's stamps
+            onboard = hold(st, s[ch][:, None], t)[:, 0]
+            d = table[col].to_numpy() - onboard
+        fin = np.isfinite(d)
+        if not fin.any():
+            continue
+        scale = float(np.max(np.abs(onboard[fin]))) or 1.0
+        out[col] = {"max_abs": float(np.max(np.abs(d[fin]))), "max_rel": float(np.max(np.abs(d[fin])) / scale),
+                    "rms": float(np.sqrt(np.mean(d[fin] ** 2)))}
+    return out
+
+
+def summary(result: EstimateResult) -> dict[str, Any]:
+    """The ``estimate --json`` object."""
+    tab = result.table
+    t = tab["t_ns"].to_numpy()
+    stats = {c: {"mean": float(tab[c].mean()), "std": float(tab[c].std()), "min": float(tab[c].min()),
+                 "max": float(tab[c].max())} for c in COLUMNS[1:]}
+    return {
+        "samples": len(tab),
+        "t_start_ns": int(t[0]) if len(t) else None,
+        "t_end_ns": int(t[-1]) if len(t) else None,
+        "wrench_source": result.wrench_source,
+        "channels": stats,
+        "deviation": result.deviation,
+        "max_rel_deviation": result.max_rel_deviation,
+        "warnings": result.warnings,
+    }

@@ -1,0 +1,163 @@
+"""The numba closed loop (replay.fastsim) against the Python reference (replay.sim.run_python), signal by signal.
+
+Each run is short (<= 0.5 s simulated) and is cut from a scenario of :mod:`replay.scenarios` where something happens:
+the profiles are evaluated on ``t0 + t`` (the window's wall-clock time) so a 0.5 s run sees a push, a gust or the
+pulley, and cargo events are moved into the window. The compiled loop is loaded once per session (``cache=True``:
+after the first compile it comes from ``replay/__pycache__``).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from replay import fastsim
+from replay.params import Params, apply_overrides
+from replay.plant import NOISE_LAYOUT, Cargo, Plant
+from replay.scenarios import CARGO_MASS, get_scenario
+from replay.sim import SimResult, prepare, resolve_engine, simulate
+
+TOL = 1e-9  # relative to each signal's largest magnitude (and at least 1e-9 absolute)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def compiled() -> float:
+    """Compile, or load from the numba cache, before the timed comparisons; returns the seconds it took."""
+    t0 = time.perf_counter()
+    fastsim.warm_up()
+    return time.perf_counter() - t0
+
+
+def _window(name: str, params: Params, t0: float, duration: float) -> dict[str, Any]:
+    """Keyword arguments of ``simulate`` for ``duration`` s of scenario ``name`` starting at its time ``t0``."""
+    sc = get_scenario(name)
+    n = round(duration * params.loop.rate_hz)
+    t: np.ndarray = np.asarray(t0 + np.arange(n) * params.loop.dt, dtype=np.float64)
+    return {
+        "human": sc.human(t),
+        "cargo": sc.cargo,
+        "external": None if sc.external is None else sc.external(t),
+        "pulley": sc.pulley,
+    }
+
+
+def _both(params: Params, duration: float, **kw: Any) -> tuple[SimResult, SimResult]:
+    return simulate(params, duration, engine="python", **kw), simulate(params, duration, engine="numba", **kw)
+
+
+def _assert_same(py: SimResult, nb: SimResult) -> None:
+    assert list(nb.signals) == list(py.signals)
+    np.testing.assert_array_equal(nb.t, py.t)
+    for name, ref in py.signals.items():
+        got = nb.signals[name]
+        assert got.shape == ref.shape, name
+        scale = max(1.0, float(np.max(np.abs(ref)))) if ref.size else 1.0
+        np.testing.assert_allclose(got, ref, rtol=TOL, atol=TOL * scale, err_msg=name)
+    assert nb.plant.mass == py.plant.mass
+    np.testing.assert_array_equal(nb.plant.com, py.plant.com)
+    np.testing.assert_array_equal(nb.plant.inertia, py.plant.inertia)
+
+
+CASES: dict[str, tuple[str, float, dict[str, Any]]] = {
+    # name: (scenario, window start s, extra simulate kwargs)
+    "exp1-x-push-noisy": ("exp1-4dof", 1.2, {"seed": 3}),
+    "exp1-yaw-twist-ideal": ("exp1-4dof", 13.4, {"ideal_sensors": True}),
+    "exp2-pulley-noisy": ("exp2-pulley", 0.0, {"seed": 1}),
+    "exp3-cargo-walk": ("exp3-cargo", 3.5, {"seed": 5}),
+    "ident-cargo-event": ("ident-excitation", 1.3, {"cargo_events": ((0.2, Cargo(CARGO_MASS, (0.1, 0.05, -0.25))),)}),
+    "wind-gust": ("wind-gust", 1.4, {"seed": 2}),
+    "gust-no-admittance": ("wind-gust", 1.4, {"admittance": False, "ideal_sensors": True}),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_numba_equals_python(case: str, paper: Params) -> None:
+    scenario, t0, extra = CASES[case]
+    py, nb = _both(paper, 0.5, **_window(scenario, paper, t0, 0.5), **extra)
+    _assert_same(py, nb)
+    s = py.signals
+    if "pulley" in case:
+        assert s["tension"].max() > 5.0  # the tether pulls
+    if "gust" in case:
+        assert np.abs(s["external"]).max() > 1.0
+    if "cargo-event" in case:
+        assert set(np.unique(s["mass"])) == {paper.vehicle.mass, paper.vehicle.mass + CARGO_MASS}
+    if "noisy" in case or "walk" in case or case == "wind-gust":
+        assert not np.array_equal(s["f_imu"], simulate(paper, 0.5, engine="numba", ideal_sensors=True).signals["f_imu"])
+
+
+def test_lab_profile_with_two_events_and_unload(lab: Params) -> None:
+    """200 Hz forward-Euler filters; cargo loaded and removed in the window; callable human input."""
+
+    def human(t: float) -> np.ndarray:
+        return np.array([8.0 * np.sin(4 * t), 0.0, 5.0, 0.0, 0.0, 1.0 * np.cos(3 * t)])
+
+    events = ((0.1, Cargo(2.0, (0.05, 0.0, -0.2))), (0.3, None), (0.3, Cargo(1.0)), (9.0, Cargo(5.0)))
+    py, nb = _both(lab, 0.5, human=human, cargo_events=events, seed=9)
+    _assert_same(py, nb)
+    assert nb.plant.mass == pytest.approx(lab.vehicle.mass + 1.0)  # the event at 9 s is after the run
+
+
+def test_saturation_and_pid_limits(paper: Params) -> None:
+    """Clamped PIDs and a push hard enough to saturate rotors: the clipping branches agree too."""
+    p = apply_overrides(paper, ["pid.position.horizontal.limit=0.2", "pid.rate.roll_pitch.limit=3.0"])
+    n = 400
+    h = np.zeros((n, 6))
+    h[:, 2] = np.linspace(0.0, 160.0, n)  # pushing down on the handle
+    h[:, 0] = 40.0
+    py, nb = _both(p, n * p.loop.dt, human=h, seed=4)
+    _assert_same(py, nb)
+    assert py.signals["saturated"].any()
+
+
+def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
+    setup = prepare(paper, 0.05, seed=11)
+    plant = setup.plant
+    expected = np.random.default_rng(11).standard_normal((50, 3 * len(NOISE_LAYOUT))) * plant.noise_std
+    np.testing.assert_array_equal(setup.noise, expected)
+    sen = paper.sensors
+    stds = [sen.accel_noise_std, sen.gyro_noise_std, sen.attitude_noise_std, sen.position_noise_std]
+    assert plant.noise_std.tolist() == [x for x in [*stds, sen.velocity_noise_std] for _ in range(3)]
+    # the measured signals are truth + bias + that noise, in both engines
+    for engine in ("python", "numba"):
+        res = simulate(paper, 0.05, seed=11, engine=engine)
+        d = res.signals["gyro"] - res.signals["omega"] - np.asarray(paper.sensors.gyro_bias)
+        np.testing.assert_allclose(d, setup.noise[:, 3:6], atol=1e-15)
+        np.testing.assert_allclose(res.signals["meas_euler"] - res.signals["euler"], setup.noise[:, 6:9], atol=1e-15)
+    # Plant.measure: a given row, or one row drawn from rng (same stream), or none
+    st = plant.hover_state()
+    m1 = plant.measure(st, np.zeros(6), noise=expected[0])
+    m2 = plant.measure(st, np.zeros(6), np.random.default_rng(11))
+    np.testing.assert_array_equal(m1.f_imu, m2.f_imu)
+    np.testing.assert_array_equal(m1.velocity, m2.velocity)
+    ideal = Plant.from_params(paper, ideal_sensors=True)
+    assert not ideal.draw_noise(np.random.default_rng(0), 3).any()
+
+
+def test_engine_choice_and_inputs(paper: Params) -> None:
+    assert resolve_engine("auto") == "numba" and resolve_engine("python") == "python"
+    with pytest.raises(ValueError, match="engine"):
+        simulate(paper, 0.01, engine="fortran")
+    with pytest.raises(ValueError, match="human"):
+        simulate(paper, 0.1, human=np.zeros((10, 6)), engine="numba")  # fewer rows than samples
+    for engine in ("python", "numba"):
+        assert simulate(paper, 0.0, engine=engine).signals == {}
+    a = simulate(paper, 0.05, human=lambda t: [0.0, 3.0 * t, 0.0, 0.0, 0.0, 0.0], engine="numba")
+    t = np.arange(50) * paper.loop.dt
+    b = simulate(paper, 0.05, human=np.column_stack([0 * t, 3.0 * t, 0 * t, 0 * t, 0 * t, 0 * t]), engine="numba")
+    for name in a.signals:
+        np.testing.assert_array_equal(a.signals[name], b.signals[name], err_msg=name)
+
+
+def test_compiled_loop_loads_quickly_and_runs_fast(compiled: float, paper: Params) -> None:
+    assert compiled < 60.0  # first compile ~12 s here; from the cache ~0.3 s
+    setup = prepare(paper, 2.0)
+    fastsim.run_setup(setup)
+    t0 = time.perf_counter()
+    fastsim.run_setup(setup)
+    assert time.perf_counter() - t0 < 1.0  # 2000 samples; ~2 ms (the reference takes ~2.5 s)

@@ -1,0 +1,35 @@
+"""The bundled sample flights: every scenario, small, and replayable to their own on-board numbers."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from palletrone_logs import load
+from palletrone_logs.samples import default_flight, sample_dir
+from replay.estimate import estimate
+from replay.params import Params
+from replay.scenarios import SCENARIOS
+
+SIM_FILES = sorted(p for p in sample_dir().iterdir() if p.suffix in (".mcap", ".bag", ".db3") and "lab-" not in p.name)
+
+
+def test_every_scenario_has_a_small_sample() -> None:
+    names = {p.name for p in SIM_FILES}
+    assert {f"{s}.mcap" for s in SCENARIOS} <= names
+    assert any(n.endswith(".bag") for n in names) and any(n.endswith(".db3") for n in names)
+    total = sum(p.stat().st_size for p in sample_dir().iterdir() if p.is_file())
+    assert total <= 15_000_000  # issue 3: all together ≤ 15 MB
+    assert default_flight().name == "exp3-cargo.mcap"
+
+
+@pytest.mark.parametrize("path", SIM_FILES, ids=lambda p: p.name)
+def test_sample_replays_to_its_onboard_estimates(path: Path, paper: Params) -> None:
+    log = load(path)
+    res = estimate(log, paper)
+    assert res.max_rel_deviation is not None and res.max_rel_deviation <= 1e-6
+    masses = np.unique(np.round(log["mass_truth"]["mass"], 6))
+    expected = {7.635, 10.565} if path.name.startswith("ident") else ({10.565} if "exp3" in path.name else {7.635})
+    assert set(masses.tolist()) == expected  # sample_logs/README.md: the true masses
