@@ -1,0 +1,311 @@
+"""Mass, cargo events, centre of mass and handle arm from a recorded flight.
+
+Everything here is about the vertical channel of Eq. (1)-(2) in level flight. With the IMU's specific force ``f``
+(body FRD, m/s²), the applied wrench ``F_p`` (from ``wrench_cmd`` through the allocation, or ``actuators``) and the
+human force ``H_f`` at the handle::
+
+    m f = F_p + H_f                          (Eq. 1-2, body frame, gravity cancels in the specific force)
+
+The force DOB (Eq. 7, Q(0) = 1) sees ``E_f = (m - m_bar) f + H_f``: in level hover without contact its z part is the
+cargo weight ``(m - m_bar) g``. The rotational DOB's pitch estimate is ``e_t,y = -(x_h - x_c) f_ho,z`` (Eq. 3) plus a
+static ``-m g x_c`` from a CoM offset; so the vertical human force is recovered from the torque (Eq. 8) once that
+static part is removed — the paper's insight: cargo adds force without torque, a person adds both.
+
+Three independent mass routes, per mass segment:
+
+* ``force_balance``: least squares of ``m f = F_p`` over samples without human contact;
+* ``dob_bias``: ``m_bar + mean(e_f,z) / g`` over samples without contact (Eq. 7 with Q(0) = 1);
+* ``vertical_ls``: least squares of ``m f_z = F_p,z + f_ho,z`` over *all* samples, the human vertical force taken from
+  the torque-based estimate (Eq. 8) with the segment's static pitch torque removed.
+
+Cargo events: a per-sample mass ``m_k = (F_p,z + f_ho,z) / f_z`` (the specific force drops the moment a mass is
+added, before the controller reacts) is averaged in 50 ms bins and split by binary segmentation of mean shifts with a
+BIC penalty; a recursive least-squares estimate with forgetting is reported beside it (the "recursive mass estimate").
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from palletrone_logs import FlightLog
+from replay.estimate import applied_wrench, estimate
+from replay.params import Params
+
+FloatArray = NDArray[np.float64]
+BIN_S = 0.05
+
+
+@dataclass
+class FlightSignals:
+    """The signals identification works on, on the IMU's stamps. Arrays (N, k), body FRD, SI units."""
+
+    t_ns: NDArray[np.int64]
+    t_s: FloatArray  # s from the first IMU sample
+    f_imu: FloatArray  # (N, 3) m/s² specific force
+    gyro: FloatArray  # (N, 3) rad/s
+    applied: FloatArray  # (N, 6) N, N·m: the wrench that acted (from wrench_cmd or actuators)
+    e_f: FloatArray  # (N, 3) N, force DOB estimate (replayed)
+    e_t: FloatArray  # (N, 3) N·m, torque DOB estimate (replayed)
+    wrench_source: str
+    dt: float
+
+
+def flight_signals(log: FlightLog, params: Params) -> FlightSignals:
+    """Replay the DOBs over ``log`` (so identification does not depend on what the vehicle happened to log)."""
+    est = estimate(log, params)
+    tab = est.table
+    t = tab["t_ns"].to_numpy()
+    imu = log["imu"]
+    w, src = applied_wrench(log, params, t)
+    dt = float(np.median(np.diff(t))) * 1e-9 if len(t) > 1 else params.loop.dt
+    return FlightSignals(
+        t, (t - t[0]) * 1e-9, imu.columns("accel_x", "accel_y", "accel_z"), imu.columns("gyro_x", "gyro_y", "gyro_z"),
+        w, tab[["dob_fx", "dob_fy", "dob_fz"]].to_numpy(), tab[["dob_tx", "dob_ty", "dob_tz"]].to_numpy(), src, dt,
+    )
+
+
+def _bins(x: FloatArray, per_bin: int) -> FloatArray:
+    n = (len(x) // per_bin) * per_bin
+    return np.asarray(np.nanmean(x[:n].reshape(-1, per_bin, *x.shape[1:]), axis=1), dtype=float)
+
+
+def change_points(y: FloatArray, min_size: int, penalty: float | None = None) -> list[int]:
+    """Indices where the mean of ``y`` (M,) shifts: binary segmentation, a split kept when it lowers the squared
+    error by more than ``penalty`` (default BIC: ``2 sigma² ln M``, sigma from the median absolute difference)."""
+    y = np.asarray(y, dtype=float)
+    m = len(y)
+    if m < 2 * min_size:
+        return []
+    sigma = float(np.median(np.abs(np.diff(y))) / (0.6745 * np.sqrt(2))) or float(np.std(y)) or 1e-12
+    pen = 2.0 * sigma**2 * np.log(m) * 4 if penalty is None else penalty
+
+    def best_split(a: int, b: int) -> tuple[float, int]:
+        seg = y[a:b]
+        n = len(seg)
+        if n < 2 * min_size:
+            return 0.0, -1
+        c = np.cumsum(seg)
+        c2 = np.cumsum(seg**2)
+        k = np.arange(min_size, n - min_size + 1)
+        left = c2[k - 1] - c[k - 1] ** 2 / k
+        right = (c2[-1] - c2[k - 1]) - (c[-1] - c[k - 1]) ** 2 / (n - k)
+        total = c2[-1] - c[-1] ** 2 / n
+        gain = total - (left + right)
+        i = int(np.argmax(gain))
+        return float(gain[i]), a + int(k[i])
+
+    cps: list[int] = []
+    stack = [(0, m)]
+    while stack:
+        a, b = stack.pop()
+        gain, k = best_split(a, b)
+        if k > 0 and gain > pen:
+            cps.append(k)
+            stack += [(a, k), (k, b)]
+    return sorted(cps)
+
+
+def rls_mass(phi: FloatArray, y: FloatArray, lam: float, m0: float) -> FloatArray:
+    """Recursive least squares with forgetting ``lam`` for ``y = m phi`` (scalars per sample) → m_k (N,)."""
+    out = np.empty(len(y))
+    theta, p = m0, 1e2
+    for k, (ph, yk) in enumerate(zip(phi.tolist(), y.tolist(), strict=True)):
+        if np.isfinite(ph) and np.isfinite(yk):
+            g = p * ph / (lam + ph * p * ph)  # RLS gain
+            theta = theta + g * (yk - ph * theta)
+            p = (p - g * ph * p) / lam
+        out[k] = theta
+    return out
+
+
+@dataclass
+class Segment:
+    t_start_s: float
+    t_end_s: float
+    mass_kg: float
+    mass_std_kg: float
+    methods: dict[str, dict[str, float]] = field(default_factory=dict)
+    com_offset_m: list[float] = field(default_factory=list)
+    contact_free_fraction: float = 0.0
+
+
+@dataclass
+class MassResult:
+    segments: list[Segment]
+    handle_arm_m: float | None
+    handle_arm_source: str
+    rls: FloatArray  # (N,) kg, recursive estimate on the IMU stamps
+    per_sample_bins: FloatArray  # (M,) kg, 50 ms means of the per-sample mass
+    bin_t_s: FloatArray
+    warnings: list[str]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "mass_segments": [{"t_start_s": s.t_start_s, "t_end_s": s.t_end_s, "mass_kg": s.mass_kg,
+                               "mass_std_kg": s.mass_std_kg} for s in self.segments],
+            "mass_methods": [{"t_start_s": s.t_start_s, "t_end_s": s.t_end_s, **s.methods} for s in self.segments],
+            "com_offset_m": self.segments[0].com_offset_m if len(self.segments) == 1 else
+            [s.com_offset_m for s in self.segments],
+            "handle_arm_m": self.handle_arm_m,
+        }
+
+
+def _ls(phi: FloatArray, y: FloatArray) -> tuple[float, float]:
+    """m and its standard error for ``y = m phi`` (1-D, finite entries), errors from 0.1 s block means."""
+    ok = np.isfinite(phi) & np.isfinite(y)
+    phi, y = phi[ok], y[ok]
+    if len(phi) < 10 or float(phi @ phi) == 0.0:
+        return float("nan"), float("nan")
+    m = float(phi @ y / (phi @ phi))
+    r = y - m * phi
+    block = max(1, len(r) // max(1, len(r) // 100))
+    nb = len(r) // block
+    if nb < 3:
+        return m, float("nan")
+    rb = r[: nb * block].reshape(nb, block).mean(axis=1)
+    pb = phi[: nb * block].reshape(nb, block).mean(axis=1)
+    se = float(np.std(rb, ddof=1) / np.sqrt(nb) / max(np.mean(np.abs(pb)), 1e-9))
+    return m, se
+
+
+def _dilate(mask: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
+    """True within ``n`` samples of any True of ``mask``."""
+    if n <= 0 or not mask.any():
+        return mask.copy()
+    c = np.convolve(mask.astype(float), np.ones(2 * n + 1), "same")
+    return np.asarray(c > 0.5)
+
+
+def _rate(x: FloatArray, dt: float, smooth_s: float = 0.1) -> FloatArray:
+    k = max(1, round(smooth_s / dt))
+    xs = np.convolve(x, np.ones(k) / k, "same")
+    return np.asarray(np.gradient(xs, dt), dtype=float)
+
+
+def quiet_mask(s: FlightSignals, arm: float, force_n: float, torque_nm: float,
+               guard_s: float = 0.3) -> NDArray[np.bool_]:
+    """Samples without human contact as the DOBs see it: no horizontal force and no yaw torque (cargo adds neither),
+    and the roll and pitch torques not changing (their static levels move with the CoM when cargo is placed
+    off-centre, so their *levels* are judged per segment), with ``guard_s`` around every contact for the Q-filter
+    transients."""
+    # no contact has no horizontal force and no yaw torque at all (cargo adds neither)
+    busy = (np.hypot(s.e_f[:, 0], s.e_f[:, 1]) > force_n) | (np.abs(s.e_t[:, 2]) > torque_nm)
+    for x in (s.e_t[:, 0], s.e_t[:, 1]):  # roll and pitch torques: their static levels move with the CoM
+        busy |= np.abs(_rate(x, s.dt, 0.25)) > 8 * torque_nm  # N·m/s
+    return ~_dilate(busy, round(guard_s / s.dt))
+
+
+def _steady(s: FlightSignals, idx: NDArray[np.int64], arm: float, force_n: float,
+            torque_nm: float) -> tuple[NDArray[np.int64], FloatArray]:
+    """Of samples ``idx``, those whose DOB estimates sit at the segment's static levels (medians): no steady push.
+    Returns them and the static levels (e_f,x, e_f,y, e_t,x, e_t,y, e_t,z)."""
+    cols = np.column_stack([s.e_f[idx, 0], s.e_f[idx, 1], s.e_t[idx, 0], s.e_t[idx, 1], s.e_t[idx, 2]])
+    if len(idx) == 0:
+        return idx, np.full(5, np.nan)
+    static = np.median(cols, axis=0)
+    lim = np.array([force_n, force_n, torque_nm, force_n * arm, torque_nm])
+    ok = np.all(np.abs(cols - static) < lim, axis=1)
+    return idx[ok], static
+
+
+def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = None,
+                  contact_force_n: float = 1.5, contact_torque_nm: float = 0.5) -> MassResult:
+    """Mass segments (three routes each), CoM offset per segment, handle arm; see the module docstring."""
+    s = sig or flight_signals(log, params)
+    g = params.vehicle.gravity
+    m_bar = params.nominal.mass
+    arm0 = params.nominal.handle_arm
+    warnings: list[str] = []
+    n = len(s.t_s)
+    fz = s.f_imu[:, 2]
+    Fz = s.applied[:, 2]
+    quiet = quiet_mask(s, arm0, contact_force_n, contact_torque_nm)
+    # per-sample mass by force balance m = F_p . f / |f|^2, on contact-free samples only (the cargo events)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m_k = np.einsum("ij,ij->i", s.applied[:, :3], s.f_imu) / np.einsum("ij,ij->i", s.f_imu, s.f_imu)
+    per_bin = max(1, round(BIN_S / s.dt))
+    nb = n // per_bin
+    qb = quiet[: nb * per_bin].reshape(nb, per_bin).mean(axis=1) > 0.999
+    mb = _bins(m_k, per_bin)
+    tb = _bins(s.t_s, per_bin)
+    kept = np.flatnonzero(qb & np.isfinite(mb))
+    edges = [0, n]
+    if len(kept) >= 4:
+        cps = change_points(mb[kept], min_size=max(2, round(0.5 / BIN_S)))
+        for c in cps:  # the change lies between two contact-free bins: find it in the raw per-sample mass there
+            lo, hi = kept[c - 1] * per_bin + per_bin, kept[c] * per_bin
+            edges.append(_split_in(m_k, lo, hi))
+        edges = sorted(set(edges))
+    segments: list[Segment] = []
+    guard = round(0.3 / s.dt)
+    fho_z_all = np.zeros(n)
+    for a, b in itertools.pairwise(edges):
+        inner = np.arange(a + (guard if a else 0), b - (guard if b < n else 0))
+        if len(inner) < 10:
+            inner = np.arange(a, b)
+        q, static = _steady(s, inner[quiet[inner]], arm0, contact_force_n, contact_torque_nm)
+        ety_static = float(static[3]) if np.isfinite(static[3]) else float(np.median(s.e_t[inner, 1]))
+        fho_z = -(s.e_t[a:b, 1] - ety_static) / arm0  # Eq. (8) with the static CoM torque removed
+        fho_z_all[a:b] = fho_z
+        m_fb, se_fb = _ls(s.f_imu[q].ravel(), s.applied[q, :3].ravel())  # m f = F_p, no contact
+        bias = s.e_f[q, 2]
+        m_dob = m_bar + float(np.mean(bias)) / g if len(q) else float("nan")  # Eq. (7), Q(0) = 1
+        se_dob = float(np.std(bias) / np.sqrt(max(1.0, len(q) * s.dt / 0.1)) / g) if len(q) > 1 else float("nan")
+        m_ls, se_ls = _ls(fz[inner], Fz[inner] + fho_z[inner - a])  # m f_z = F_p,z + f_ho,z over all samples
+        quiet_s = len(q) * s.dt
+        if quiet_s >= 0.5 and np.isfinite(m_fb):
+            m_seg, se_seg = m_fb, se_fb
+        else:
+            m_seg, se_seg = m_ls, se_ls
+            warnings.append(f"segment {s.t_s[a]:.1f}-{s.t_s[b - 1]:.1f} s: only {quiet_s:.2f} s without contact; "
+                            f"its mass comes from the vertical least squares (Eq. 8 torque-based human force)")
+        # CoM offset from the static torque in level hover (p_c x F_p with F_p = -m g e_z):
+        # e_t,x = m g y_c, e_t,y = -m g x_c
+        etx_static = float(static[2])
+        com = [-ety_static / (m_seg * g), etx_static / (m_seg * g)]
+        segments.append(Segment(float(s.t_s[a]), float(s.t_s[b - 1]), m_seg, se_seg,
+                                {"force_balance": {"mass_kg": m_fb, "mass_std_kg": se_fb},
+                                 "dob_bias": {"mass_kg": m_dob, "mass_std_kg": se_dob},
+                                 "vertical_ls": {"mass_kg": m_ls, "mass_std_kg": se_ls}},
+                                com, float(len(q) / max(1, len(inner)))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rls = rls_mass(fz, Fz + fho_z_all, lam=1.0 - s.dt / 1.0, m0=m_bar)
+    arm, arm_src = handle_arm(log, s, edges, params)
+    return MassResult(segments, arm, arm_src, rls, mb, tb, warnings)
+
+
+def _split_in(y: FloatArray, lo: int, hi: int) -> int:
+    """The index in [lo, hi] that best splits ``y`` into two constant levels (for a change already detected)."""
+    lo = max(lo - 1, 0)
+    seg = y[lo:hi + 1]
+    seg = np.where(np.isfinite(seg), seg, np.nanmedian(seg) if np.isfinite(seg).any() else 0.0)
+    if len(seg) < 3:
+        return hi
+    c, c2 = np.cumsum(seg), np.cumsum(seg**2)
+    k = np.arange(1, len(seg))
+    cost = (c2[k - 1] - c[k - 1] ** 2 / k) + ((c2[-1] - c2[k - 1]) - (c[-1] - c[k - 1]) ** 2 / (len(seg) - k))
+    return lo + int(k[int(np.argmin(cost))])
+
+
+def handle_arm(log: FlightLog, s: FlightSignals, edges: list[int], params: Params) -> tuple[float | None, str]:
+    """``x_h - x_c`` from how the pitch torque follows vertical pushes: per segment, ``e_t,y`` against the vertical
+    human force seen by the force DOB (``e_f,z`` minus its static cargo part), slope = ``-(x_h - x_c)`` (Eq. 3)."""
+    xs, ys = [], []
+    for a, b in itertools.pairwise(edges):
+        ef = s.e_f[a:b, 2] - np.median(s.e_f[a:b, 2])
+        et = s.e_t[a:b, 1] - np.median(s.e_t[a:b, 1])
+        xs.append(ef)
+        ys.append(et)
+    x, y = np.concatenate(xs), np.concatenate(ys)
+    push = np.abs(x) > 3.0  # a vertical push of more than 3 N
+    if push.sum() * s.dt < 0.5:
+        if "human_wrench_truth" in log:
+            return float(params.vehicle.handle[0] - params.vehicle.com[0]), "truth (no vertical pushes to fit)"
+        return None, "not identifiable: no vertical pushes"
+    slope = float(x[push] @ y[push] / (x[push] @ x[push]))
+    return -slope, "fit of e_t,y against vertical pushes"

@@ -1,0 +1,41 @@
+"""Mass identification (issue 4, first slice): the three routes on simulated flights with known mass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ident.mass import change_points, identify_mass, rls_mass
+from palletrone_logs import load
+from palletrone_logs.samples import sample_path
+from replay.params import load_profile
+
+PAPER = load_profile("paper")
+
+
+def test_change_points_find_a_step() -> None:
+    rng = np.random.default_rng(1)
+    y = np.r_[np.full(200, 7.6), np.full(150, 10.5)] + rng.normal(0, 0.05, 350)  # a 2.9 kg step at bin 200
+    assert change_points(y, min_size=10) == [200]
+    assert change_points(rng.normal(0, 0.05, 400), min_size=10) == []  # noise alone: no event
+
+
+def test_rls_tracks_a_mass_change() -> None:
+    rng = np.random.default_rng(2)
+    phi = -9.81 + rng.normal(0, 0.01, 9000)  # specific force z, FRD
+    m = np.r_[np.full(3000, 7.635), np.full(6000, 10.565)]
+    # forgetting 1 - 1e-3: a 1000-sample memory, so 6 memories after the change the step has converged (e^-6)
+    est = rls_mass(phi, m * phi + rng.normal(0, 0.5, 9000), lam=1 - 1e-3, m0=7.635)
+    assert est[2900] == pytest.approx(7.635, rel=0.01) and est[-1] == pytest.approx(10.565, rel=0.01)
+
+
+@pytest.mark.parametrize(("name", "mass"), [("exp3-cargo.mcap", 7.635 + 2.93), ("exp1-4dof.mcap", 7.635),
+                                            ("wind-gust.mcap", 7.635)])  # true masses: sample_logs/README.md
+def test_mass_within_one_percent(name: str, mass: float) -> None:
+    res = identify_mass(load(sample_path(name)), PAPER)
+    assert len(res.segments) == 1  # no cargo event in these flights
+    seg = res.segments[0]
+    assert seg.mass_kg == pytest.approx(mass, rel=0.01)
+    assert seg.methods["force_balance"]["mass_kg"] == pytest.approx(mass, rel=0.01)
+    assert seg.methods["dob_bias"]["mass_kg"] == pytest.approx(mass, rel=0.03)
+    assert np.isfinite(seg.mass_std_kg) and seg.mass_std_kg < 0.2
