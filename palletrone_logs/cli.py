@@ -21,7 +21,7 @@ from typing import Any
 
 from . import clikit
 from .model import FlightLog
-from .quality import quality_report
+from .quality import QualityReport, quality_report
 from .readers import load
 from .samples import default_flight
 
@@ -68,8 +68,7 @@ def format_info(log: FlightLog) -> str:
     return "\n".join(lines)
 
 
-def format_validate(log: FlightLog) -> str:
-    rep = quality_report(log)
+def format_validate(rep: QualityReport) -> str:
     lines = [f"{rep.source_file}  ({rep.format}, profile {rep.profile})"]
     if not rep.streams:
         lines.append("  no messages")
@@ -129,7 +128,7 @@ def handle(args: argparse.Namespace) -> int:
         return clikit.EXIT_OK
     if args.command == "validate":
         rep = quality_report(log)
-        print(json.dumps(rep.to_dict(), indent=2) if args.json else format_validate(log))
+        print(json.dumps(rep.to_dict(), indent=2) if args.json else format_validate(rep))
         return clikit.EXIT_FAIL if (args.strict and not rep.ok) else clikit.EXIT_OK
     if args.command == "convert":
         from .writers import write
