@@ -134,6 +134,7 @@ class RawSource:
         self.path = path
         self.topics: dict[str, TopicInfo] = {}
         self.typestore: Any = None
+        self._leaves: dict[str, dict[str, Leaf]] = {}  # field_leaves per topic: several streams may share a topic
 
     def first_message(self, topic: str) -> bytes | None:
         raise NotImplementedError
@@ -142,7 +143,14 @@ class RawSource:
         raise NotImplementedError
 
     def field_leaves(self, topic: str) -> dict[str, Leaf]:
-        """The numeric fields (path → leaf) of ``topic``'s type, from its first message (ROS encodings only)."""
+        """The numeric fields (path → leaf) of ``topic``'s type, from its first message (ROS encodings only).
+
+        Computed once per topic (the lab layout maps eight streams from one topic)."""
+        if topic not in self._leaves:
+            self._leaves[topic] = self._field_leaves(topic)
+        return self._leaves[topic]
+
+    def _field_leaves(self, topic: str) -> dict[str, Leaf]:
         from .rosmsg import compute_layout
 
         info = self.topics[topic]
