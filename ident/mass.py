@@ -19,8 +19,10 @@ Three independent mass routes, per mass segment:
   the torque-based estimate (Eq. 8) with the segment's static pitch torque removed.
 
 Cargo events: a per-sample mass ``m_k = (F_p,z + f_ho,z) / f_z`` (the specific force drops the moment a mass is
-added, before the controller reacts) is averaged in 50 ms bins and split by binary segmentation of mean shifts with a
-BIC penalty; a recursive least-squares estimate with forgetting is reported beside it (the "recursive mass estimate").
+added, before the controller reacts) is averaged in 50 ms bins, median-filtered over 1 s against the pulses of
+pushes, and split by binary segmentation of mean shifts (BIC penalty), keeping shifts of at least ``min_cargo_kg``;
+each event is then placed on the raw samples within 0.5 s. A recursive least-squares estimate with forgetting is
+reported beside it (the "recursive mass estimate").
 """
 
 from __future__ import annotations
@@ -213,8 +215,32 @@ def _steady(s: FlightSignals, idx: NDArray[np.int64], arm: float, force_n: float
     return idx[ok], static
 
 
+def _running_median(y: FloatArray, width: int) -> FloatArray:
+    from scipy.ndimage import median_filter
+
+    ok = np.isfinite(y)
+    filled = np.where(ok, y, np.interp(np.arange(len(y)), np.flatnonzero(ok), y[ok])) if ok.any() else y
+    return np.asarray(median_filter(filled, size=max(1, width), mode="nearest"), dtype=float)
+
+
+def _significant(y: FloatArray, cps: list[int], min_step: float) -> list[int]:
+    """Change points whose level change (segment means on either side) is at least ``min_step``; the weakest
+    change below it is merged away first, until all that remain are real steps."""
+    cps = list(cps)
+    while cps:
+        bounds = [0, *cps, len(y)]
+        means = [float(np.mean(y[a:b])) for a, b in itertools.pairwise(bounds)]
+        steps = [abs(means[i + 1] - means[i]) for i in range(len(cps))]
+        i = int(np.argmin(steps))
+        if steps[i] >= min_step:
+            break
+        cps.pop(i)
+    return cps
+
+
 def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = None,
-                  contact_force_n: float = 1.5, contact_torque_nm: float = 0.5) -> MassResult:
+                  contact_force_n: float = 1.5, contact_torque_nm: float = 0.5,
+                  min_cargo_kg: float = 0.3) -> MassResult:
     """Mass segments (three routes each), CoM offset per segment, handle arm; see the module docstring."""
     s = sig or flight_signals(log, params)
     g = params.vehicle.gravity
@@ -225,22 +251,20 @@ def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = No
     fz = s.f_imu[:, 2]
     Fz = s.applied[:, 2]
     quiet = quiet_mask(s, arm0, contact_force_n, contact_torque_nm)
-    # per-sample mass by force balance m = F_p . f / |f|^2, on contact-free samples only (the cargo events)
+    # cargo events: the per-sample vertical mass m_k = (F_p,z + f_ho,z) / f_z, the human vertical force taken from
+    # the pitch torque (Eq. 8) so that pushes largely cancel; 50 ms bins, a 1 s running median against the pulses
+    # that remain; mean shifts of at least min_cargo_kg
     with np.errstate(divide="ignore", invalid="ignore"):
-        m_k = np.einsum("ij,ij->i", s.applied[:, :3], s.f_imu) / np.einsum("ij,ij->i", s.f_imu, s.f_imu)
+        m_k = (Fz - (s.e_t[:, 1] - np.median(s.e_t[:, 1])) / arm0) / fz
     per_bin = max(1, round(BIN_S / s.dt))
-    nb = n // per_bin
-    qb = quiet[: nb * per_bin].reshape(nb, per_bin).mean(axis=1) > 0.999
     mb = _bins(m_k, per_bin)
     tb = _bins(s.t_s, per_bin)
-    kept = np.flatnonzero(qb & np.isfinite(mb))
+    smooth = _running_median(mb, round(1.0 / BIN_S))
     edges = [0, n]
-    if len(kept) >= 4:
-        cps = change_points(mb[kept], min_size=max(2, round(0.5 / BIN_S)))
-        for c in cps:  # the change lies between two contact-free bins: find it in the raw per-sample mass there
-            lo, hi = kept[c - 1] * per_bin + per_bin, kept[c] * per_bin
-            edges.append(_split_in(m_k, lo, hi))
-        edges = sorted(set(edges))
+    for c in _significant(smooth, change_points(smooth, min_size=round(1.0 / BIN_S)), min_cargo_kg):
+        lo, hi = max(0, (c - 10) * per_bin), min(n - 1, (c + 10) * per_bin)  # +-0.5 s around the bin boundary
+        edges.append(_split_in(m_k, lo, hi))
+    edges = sorted(set(edges))
     segments: list[Segment] = []
     guard = round(0.3 / s.dt)
     fho_z_all = np.zeros(n)
@@ -249,7 +273,9 @@ def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = No
         if len(inner) < 10:
             inner = np.arange(a, b)
         q, static = _steady(s, inner[quiet[inner]], arm0, contact_force_n, contact_torque_nm)
-        ety_static = float(static[3]) if np.isfinite(static[3]) else float(np.median(s.e_t[inner, 1]))
+        if not np.all(np.isfinite(static)):  # no contact-free stretch: the segment's medians (pushes are pulses)
+            static = np.median(np.column_stack([s.e_f[inner, :2], s.e_t[inner]]), axis=0)
+        ety_static = float(static[3])
         fho_z = -(s.e_t[a:b, 1] - ety_static) / arm0  # Eq. (8) with the static CoM torque removed
         fho_z_all[a:b] = fho_z
         m_fb, se_fb = _ls(s.f_imu[q].ravel(), s.applied[q, :3].ravel())  # m f = F_p, no contact

@@ -39,3 +39,27 @@ def test_mass_within_one_percent(name: str, mass: float) -> None:
     assert seg.methods["force_balance"]["mass_kg"] == pytest.approx(mass, rel=0.01)
     assert seg.methods["dob_bias"]["mass_kg"] == pytest.approx(mass, rel=0.03)
     assert np.isfinite(seg.mass_std_kg) and seg.mass_std_kg < 0.2
+
+
+def test_cargo_event_segments_and_com() -> None:
+    # sample_logs/README.md: 7.635 kg, 2.93 kg cargo placed at 6.0 s at body (0.1, 0.05, -0.25) m, which moves the
+    # CoM to (2.77, 1.39, -6.93) cm (mass-weighted: 2.93 * (0.1, 0.05) / 10.565)
+    res = identify_mass(load(sample_path("ident-excitation.mcap")), PAPER)
+    assert len(res.segments) == 2
+    first, second = res.segments
+    assert second.t_start_s == pytest.approx(6.0, abs=0.5)  # issue 4: cargo event time within 0.5 s
+    assert first.mass_kg == pytest.approx(7.635, rel=0.01) and second.mass_kg == pytest.approx(10.565, rel=0.01)
+    assert first.com_offset_m == pytest.approx([0.0, 0.0], abs=0.01)
+    assert second.com_offset_m == pytest.approx([2.93 * 0.1 / 10.565, 2.93 * 0.05 / 10.565], abs=0.01)  # ≤ 1 cm
+    assert np.isfinite(res.rls).all() and res.rls[-1] == pytest.approx(10.565, rel=0.03)
+
+
+@pytest.mark.parametrize("seed", [5, 11])
+def test_cargo_event_on_other_noise_draws(seed: int) -> None:
+    from replay.scenarios import get_scenario
+    from replay.simlog import run_scenario, to_flight_log
+
+    log = to_flight_log(run_scenario(get_scenario("ident-excitation"), PAPER, seed=seed), PAPER)
+    res = identify_mass(log, PAPER)
+    assert [round(s.t_start_s) for s in res.segments] == [0, 6]
+    assert [s.mass_kg for s in res.segments] == pytest.approx([7.635, 10.565], rel=0.01)
