@@ -338,7 +338,7 @@ def _closed_loop(
     external: Any,
     noise: Any,
     pulley: Any,  # on (1/0), mass, drop, gravity, direction (3)
-    out: Any,  # (N_COLUMNS, n) log: signal rows at O_*, one column per sample
+    out: Any,  # (n, N_COLUMNS) log: one row per sample (contiguous writes), signal columns at O_*
 ) -> None:
     (tdb, tda, tdz, tdi, tdn, rdb, rda, rdz, rdi, rdn, avb, ava, avz, avi, avn, apb, apa, apz, api, apn,
      ppb, ppa, ppz, ppi, ppn, pvb, pva, pvz, pvi, pvn, rab, raa, raz, rai, ran,
@@ -416,11 +416,11 @@ def _closed_loop(
         # controller (Controller.step): DOBs with the wrench applied at k-1
         u6[0], u6[1], u6[2], u6[3], u6[4], u6[5] = f0, f1, f2, wa[0], wa[1], wa[2]
         for i in range(6):
-            out[O_U_TDOB + i, k] = u6[i]
+            out[k, O_U_TDOB + i] = u6[i]
         _lf_step(tdb, tda, tdz, tdi, tdn, u6, e_f)
         u6[0], u6[1], u6[2], u6[3], u6[4], u6[5] = g0, g1, g2, wa[3], wa[4], wa[5]
         for i in range(6):
-            out[O_U_RDOB + i, k] = u6[i]
+            out[k, O_U_RDOB + i] = u6[i]
         _lf_step(rdb, rda, rdz, rdi, rdn, u6, e_t)
         wh0, wh1, wh2, wh3 = e_f[0], e_f[1], -e_t[1] / handle_arm, e_t[2]  # Eq. (8)
         # admittance, Eq. (5)-(6)
@@ -429,9 +429,9 @@ def _closed_loop(
         else:
             w4[0], w4[1], w4[2], w4[3] = 0.0, 0.0, 0.0, 0.0
         for i in range(4):
-            out[O_U_ADM + i, k] = w4[i]
+            out[k, O_U_ADM + i] = w4[i]
             w4[i] = _deadzone(w4[i], deadzone[i])
-        out[O_U_ADM + 4, k] = me2
+        out[k, O_U_ADM + 4] = me2
         _lf_step(avb, ava, avz, avi, avn, w4, v_body)
         cp, sp = math.cos(me2), math.sin(me2)  # measured yaw: rotate_yaw here, matrix_from_euler below
         v_w[0] = cp * v_body[0] - sp * v_body[1]
@@ -467,46 +467,46 @@ def _closed_loop(
             wa[i] = Wa[i]
         # log sample k
         for i in range(3):
-            out[O_E_F + i, k] = e_f[i]
-            out[O_E_T + i, k] = e_t[i]
-        out[O_W_HAT, k], out[O_W_HAT + 1, k], out[O_W_HAT + 2, k], out[O_W_HAT + 3, k] = wh0, wh1, wh2, wh3
+            out[k, O_E_F + i] = e_f[i]
+            out[k, O_E_T + i] = e_t[i]
+        out[k, O_W_HAT], out[k, O_W_HAT + 1], out[k, O_W_HAT + 2], out[k, O_W_HAT + 3] = wh0, wh1, wh2, wh3
         for i in range(4):
-            out[O_REF + i, k] = ref[i]
-            out[O_REF + 4 + i, k] = v_w[i]
-            out[O_THRUST_CMD + i, k] = th_cmd[i]
-            out[O_TILT_CMD + i, k] = ti_cmd[i]
-            out[O_THRUST + i, k] = thrust[i]
-            out[O_TILT + i, k] = tilt[i]
+            out[k, O_REF + i] = ref[i]
+            out[k, O_REF + 4 + i] = v_w[i]
+            out[k, O_THRUST_CMD + i] = th_cmd[i]
+            out[k, O_TILT_CMD + i] = ti_cmd[i]
+            out[k, O_THRUST + i] = thrust[i]
+            out[k, O_TILT + i] = tilt[i]
         for i in range(3):
-            out[O_U_TC + i, k] = ref[i]
-            out[O_Y_TC + i, k] = v_cmd[i]
-            out[O_Y_RC + i, k] = w_cmd[i]
-            out[O_POS + i, k] = s[i]
-            out[O_VEL + i, k] = s[3 + i]
-            out[O_OMEGA + i, k] = s[10 + i]
-            out[O_COM + i, k] = com[i]
-        out[O_U_TC + 3, k], out[O_U_TC + 4, k], out[O_U_TC + 5, k] = mp0, mp1, mp2
-        out[O_U_TC + 6, k], out[O_U_TC + 7, k], out[O_U_TC + 8, k] = mv0, mv1, mv2
-        out[O_U_TC + 9, k], out[O_U_TC + 10, k], out[O_U_TC + 11, k] = me0, me1, me2
-        out[O_Y_TC + 3, k], out[O_Y_TC + 4, k], out[O_Y_TC + 5, k] = fw0, fw1, fw2
-        out[O_Y_TC + 6, k], out[O_Y_TC + 7, k], out[O_Y_TC + 8, k] = fb[0], fb[1], fb[2]
-        out[O_U_RC, k], out[O_U_RC + 1, k], out[O_U_RC + 2, k], out[O_U_RC + 3, k] = ref[3], me0, me1, me2
-        out[O_U_RC + 4, k], out[O_U_RC + 5, k], out[O_U_RC + 6, k] = g0, g1, g2
-        out[O_Y_RC + 3, k], out[O_Y_RC + 4, k], out[O_Y_RC + 5, k] = tq0, tq1, tq2
+            out[k, O_U_TC + i] = ref[i]
+            out[k, O_Y_TC + i] = v_cmd[i]
+            out[k, O_Y_RC + i] = w_cmd[i]
+            out[k, O_POS + i] = s[i]
+            out[k, O_VEL + i] = s[3 + i]
+            out[k, O_OMEGA + i] = s[10 + i]
+            out[k, O_COM + i] = com[i]
+        out[k, O_U_TC + 3], out[k, O_U_TC + 4], out[k, O_U_TC + 5] = mp0, mp1, mp2
+        out[k, O_U_TC + 6], out[k, O_U_TC + 7], out[k, O_U_TC + 8] = mv0, mv1, mv2
+        out[k, O_U_TC + 9], out[k, O_U_TC + 10], out[k, O_U_TC + 11] = me0, me1, me2
+        out[k, O_Y_TC + 3], out[k, O_Y_TC + 4], out[k, O_Y_TC + 5] = fw0, fw1, fw2
+        out[k, O_Y_TC + 6], out[k, O_Y_TC + 7], out[k, O_Y_TC + 8] = fb[0], fb[1], fb[2]
+        out[k, O_U_RC], out[k, O_U_RC + 1], out[k, O_U_RC + 2], out[k, O_U_RC + 3] = ref[3], me0, me1, me2
+        out[k, O_U_RC + 4], out[k, O_U_RC + 5], out[k, O_U_RC + 6] = g0, g1, g2
+        out[k, O_Y_RC + 3], out[k, O_Y_RC + 4], out[k, O_Y_RC + 5] = tq0, tq1, tq2
         for i in range(6):
-            out[O_WCMD + i, k] = wcmd[i]
-            out[O_WAPP + i, k] = wa[i]
-            out[O_HUMAN + i, k] = hk[i]
-        out[O_SAT, k] = sat
-        out[O_EULER, k], out[O_EULER + 1, k], out[O_EULER + 2, k] = te0, te1, te2
-        out[O_EXT, k], out[O_EXT + 1, k], out[O_EXT + 2, k] = ex0, ex1, ex2
-        out[O_TENSION, k] = tension
-        out[O_MASS, k] = mass
-        out[O_F_IMU, k], out[O_F_IMU + 1, k], out[O_F_IMU + 2, k] = f0, f1, f2
-        out[O_GYRO, k], out[O_GYRO + 1, k], out[O_GYRO + 2, k] = g0, g1, g2
-        out[O_M_EULER, k], out[O_M_EULER + 1, k], out[O_M_EULER + 2, k] = me0, me1, me2
-        out[O_M_POS, k], out[O_M_POS + 1, k], out[O_M_POS + 2, k] = mp0, mp1, mp2
-        out[O_M_VEL, k], out[O_M_VEL + 1, k], out[O_M_VEL + 2, k] = mv0, mv1, mv2
+            out[k, O_WCMD + i] = wcmd[i]
+            out[k, O_WAPP + i] = wa[i]
+            out[k, O_HUMAN + i] = hk[i]
+        out[k, O_SAT] = sat
+        out[k, O_EULER], out[k, O_EULER + 1], out[k, O_EULER + 2] = te0, te1, te2
+        out[k, O_EXT], out[k, O_EXT + 1], out[k, O_EXT + 2] = ex0, ex1, ex2
+        out[k, O_TENSION] = tension
+        out[k, O_MASS] = mass
+        out[k, O_F_IMU], out[k, O_F_IMU + 1], out[k, O_F_IMU + 2] = f0, f1, f2
+        out[k, O_GYRO], out[k, O_GYRO + 1], out[k, O_GYRO + 2] = g0, g1, g2
+        out[k, O_M_EULER], out[k, O_M_EULER + 1], out[k, O_M_EULER + 2] = me0, me1, me2
+        out[k, O_M_POS], out[k, O_M_POS + 1], out[k, O_M_POS + 2] = mp0, mp1, mp2
+        out[k, O_M_VEL], out[k, O_M_VEL + 1], out[k, O_M_VEL + 2] = mv0, mv1, mv2
         vp0, vp1, vp2 = s[3], s[4], s[5]
         # plant (Plant.step): commands held, RK4 sub-steps with the motor and servo lags
         for sub in range(substeps):
@@ -635,12 +635,12 @@ def run_setup(setup: SimSetup) -> SimResult:
     """Run :class:`SimSetup` through the compiled loop; the same :class:`SimResult` as ``replay.sim.run_python``."""
     args, plants = kernel_inputs(setup)
     n = setup.n
-    log = np.empty((N_COLUMNS, n))
+    log = np.empty((n, N_COLUMNS))  # one row per step: the loop writes each step's signals contiguously
     loop: Any = _closed_loop  # a numba dispatcher
     loop(*args, log)
-    # each signal a disjoint (n, width) view of the log (Fortran order: every channel is contiguous)
+    # each signal a disjoint (n, width) view of the log
     bounds = _offsets()
-    signals = {name: log[bounds[i] : bounds[i] + width].T for i, (name, width) in enumerate(SIGNALS)}
+    signals = {name: log[:, bounds[i] : bounds[i] + width] for i, (name, width) in enumerate(SIGNALS)}
     return SimResult(np.arange(n, dtype=float) * setup.dt, signals, plants[-1])
 
 
