@@ -107,11 +107,11 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     t_prep, _, setup = _median_time(lambda: prepare(params, seconds, seed=args.seed, **kw), args.repeat)
     assert isinstance(setup, SimSetup)
     loop: Any = fastsim._closed_loop
-    touched = np.zeros((fastsim.N_COLUMNS, n))
+    touched = np.zeros((n, fastsim.N_COLUMNS))
     touched.fill(0.0)
 
     def kernel(out: FloatArray | None) -> None:
-        loop(*fastsim.kernel_inputs(setup)[0], np.empty((fastsim.N_COLUMNS, n)) if out is None else out)
+        loop(*fastsim.kernel_inputs(setup)[0], np.empty((n, fastsim.N_COLUMNS)) if out is None else out)
 
     t_fresh, _, _ = _median_time(lambda: kernel(None), args.repeat)
     t_warm, _, _ = _median_time(lambda: kernel(touched), args.repeat)

@@ -344,6 +344,8 @@ def _closed_loop(
      ppb, ppa, ppz, ppi, ppn, pvb, pva, pvz, pvi, pvn, rab, raa, raz, rai, ran,
      rrb, rra, rrz, rri, rrn) = filters  # fmt: skip
     n = human.shape[0]
+    if out.shape[0] != n or out.shape[1] != N_COLUMNS:  # no bounds checks below: refuse a wrong log buffer
+        raise ValueError("out must be (n, N_COLUMNS)")
     handle_arm, adm_on, m_bar, g_ctrl = ctrl_f[0], ctrl_f[1] != 0.0, ctrl_f[2], ctrl_f[3]
     g, h, a_m, a_s, dt = plant_f[0], plant_f[1], plant_f[2], plant_f[3], plant_f[4]
     pul_on, pul_m, pul_drop, pul_g = pulley[0] != 0.0, pulley[1], pulley[2], pulley[3]

@@ -161,3 +161,15 @@ def test_compiled_loop_loads_quickly_and_runs_fast(compiled: float, paper: Param
     t0 = time.perf_counter()
     fastsim.run_setup(setup)
     assert time.perf_counter() - t0 < 1.0  # 2000 samples; ~2 ms (the reference takes ~2.5 s)
+
+
+def test_kernel_refuses_a_wrong_log_buffer() -> None:
+    # the compiled loop has no bounds checks: a buffer of the wrong shape must be refused, not written past
+    from replay import fastsim
+    from replay.params import load_profile
+    from replay.sim import prepare
+
+    setup = prepare(load_profile("paper"), 0.01)
+    args, _ = fastsim.kernel_inputs(setup)
+    with pytest.raises(ValueError, match="out must be"):
+        fastsim._closed_loop(*args, np.empty((fastsim.N_COLUMNS, setup.n)))
