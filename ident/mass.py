@@ -147,12 +147,16 @@ class MassResult:
     warnings: list[str]
 
     def to_json(self) -> dict[str, Any]:
+        """``mass_segments``; ``mass_methods``: route -> per segment; ``com_offset_m``: [x, y] of the last segment
+        (the state the flight ended in), every segment's in ``com_offset_by_segment``; ``handle_arm_m``."""
+        routes = list(self.segments[0].methods) if self.segments else []
         return {
             "mass_segments": [{"t_start_s": s.t_start_s, "t_end_s": s.t_end_s, "mass_kg": s.mass_kg,
                                "mass_std_kg": s.mass_std_kg} for s in self.segments],
-            "mass_methods": [{"t_start_s": s.t_start_s, "t_end_s": s.t_end_s, **s.methods} for s in self.segments],
-            "com_offset_m": self.segments[0].com_offset_m if len(self.segments) == 1 else
-            [s.com_offset_m for s in self.segments],
+            "mass_methods": {r: [{"t_start_s": s.t_start_s, "t_end_s": s.t_end_s, **s.methods[r]}
+                                 for s in self.segments] for r in routes},
+            "com_offset_m": self.segments[-1].com_offset_m if self.segments else None,
+            "com_offset_by_segment": [s.com_offset_m for s in self.segments],
             "handle_arm_m": self.handle_arm_m,
         }
 

@@ -1,0 +1,106 @@
+"""``palletrone-ident``: what the vehicle really weighed and how it responded, from a recorded flight.
+
+    palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json]
+
+Without LOG the bundled default flight is identified. Times in the report are seconds from the first IMU sample.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from palletrone_logs import clikit, load
+from palletrone_logs.samples import default_flight
+from replay.params import apply_overrides, load_profile
+
+PROG = "palletrone-ident"
+
+
+def identify(log: Any, params: Any) -> dict[str, Any]:
+    """The ``--json`` report of a loaded flight (see the README for the keys)."""
+    from .inertia import identify_inertia
+    from .mass import flight_signals, identify_mass
+
+    sig = flight_signals(log, params)
+    mass = identify_mass(log, params, sig)
+    inertia = [identify_inertia(log, params, sig, mass, i) for i in range(len(mass.segments))]
+    out = mass.to_json()
+    out["inertia"] = inertia[0].to_json()  # the first mass segment; every segment's below
+    out["inertia_by_segment"] = [i.to_json() for i in inertia]
+    out["handle_arm_source"] = mass.handle_arm_source
+    out["wrench_source"] = sig.wrench_source
+    warnings = list(mass.warnings)
+    for i, r in enumerate(inertia):
+        for axis, ok in zip("xyz", r.identifiable, strict=True):
+            if not ok:
+                warnings.append(f"inertia J_{axis}{axis} (segment {i}) not identifiable: excitation SNR "
+                                f"{r.excitation_snr['xyz'.index(axis)]:.1f} (needs >= 5), condition number "
+                                f"{r.condition_number:.0f}")
+    out["warnings"] = warnings
+    return out
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float | np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
+
+
+def _f(x: float | None, spec: str = ".3f") -> str:
+    return "-" if x is None else format(x, spec)
+
+
+def format_report(path: Path, rep: dict[str, Any]) -> str:
+    lines = [f"{path}: {len(rep['mass_segments'])} mass segment(s), applied wrench from {rep['wrench_source']}"]
+    for i, seg in enumerate(rep["mass_segments"]):
+        routes = ", ".join(f"{k} {_f(v[i]['mass_kg'])}" for k, v in rep["mass_methods"].items())
+        lines.append(f"  {seg['t_start_s']:7.2f}-{seg['t_end_s']:7.2f} s  mass {_f(seg['mass_kg'])} ± "
+                     f"{_f(seg['mass_std_kg'])} kg  ({routes})")
+    for i, com in enumerate(rep["com_offset_by_segment"]):
+        lines.append(f"  CoM offset (x, y), segment {i}: ({_f(com[0], '.4f')}, {_f(com[1], '.4f')}) m")
+    arm = rep["handle_arm_m"]
+    lines.append(f"  handle arm x_h - x_c: {'-' if arm is None else f'{arm:.3f} m'} ({rep['handle_arm_source']})")
+    for i, inr in enumerate(rep["inertia_by_segment"]):
+        js = ", ".join("not identifiable" if j is None else _f(j) for j in inr["J_diag"])
+        lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m² (torque from {inr['torque_source']})")
+    for w in rep["warnings"]:
+        lines.append(f"  warning: {w}")
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Identify mass, cargo events, CoM, handle arm and inertia.")
+    p.add_argument("log", nargs="?", help="flight log (default: the bundled sample flight)")
+    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
+    p.add_argument("--profile", default="paper", help="parameter profile (the controller's nominal values)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    p.add_argument("--json", action="store_true")
+    clikit.add_debug(p)
+    return p
+
+
+def handle(args: argparse.Namespace) -> int:
+    path = Path(args.log) if args.log else default_flight()
+    params = apply_overrides(load_profile(args.profile), args.set or [])
+    rep = _jsonable(identify(load(path, args.topics), params))
+    print(json.dumps(rep, indent=2) if args.json else format_report(path, rep))
+    return clikit.EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return clikit.run(PROG, build_parser(), handle, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

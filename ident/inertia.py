@@ -1,0 +1,124 @@
+"""Inertia diag(J) from torque against angular acceleration (Eq. 1, rotational part), with an identifiability report.
+
+``J dW/dt + W x J W = T`` with ``T`` the torque about the CoM: the actuators' (forward allocation of the measured
+``actuators``, else of ``wrench_cmd``), moved from the body origin to the CoM (``T_o - p_c x F_p``), plus the human's
+when the log has ``human_wrench_truth`` (its torque is about the CoM). Without truth only contact-free samples are
+used. The angular acceleration is a Savitzky–Golay derivative of the gyro; the gyroscopic term uses the previous
+estimate (one refinement). Per axis: ``J_i = sum(T_i a_i) / sum(a_i^2)`` with a block-bootstrap standard error.
+
+An axis is *identifiable* only when its angular acceleration stands clearly above the derivative's noise
+(``excitation_snr >= 5``) and the three regressors are not nearly collinear (condition number of their Gram matrix
+``<= 1e3``); otherwise its value is reported as ``None``, never as a number.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.signal import savgol_filter
+
+from palletrone_logs import FlightLog
+from replay.blocks.allocation import Allocator
+from replay.estimate import hold
+from replay.params import Params
+
+from .mass import FlightSignals, MassResult
+
+FloatArray = NDArray[np.float64]
+SNR_MIN = 5.0
+COND_MAX = 1e3
+
+
+@dataclass
+class InertiaResult:
+    J_diag: list[float | None]  # kg m^2 per axis, None where not identifiable
+    J_std: list[float | None]
+    identifiable: list[bool]
+    excitation_snr: list[float]
+    condition_number: float
+    torque_source: str
+    segment: tuple[float, float]  # s, the mass segment used
+
+    def to_json(self) -> dict[str, Any]:
+        return {"J_diag": self.J_diag, "J_std": self.J_std, "identifiable": self.identifiable,
+                "excitation_snr": self.excitation_snr, "condition_number": self.condition_number,
+                "torque_source": self.torque_source, "segment_s": list(self.segment)}
+
+
+def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
+    """Torque about the CoM (N, 3) N·m body FRD: the actuators' (measured when logged), plus the human's if logged."""
+    alloc = Allocator.from_geometry(params.vehicle.rotors)
+    if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
+        act = log["actuators"]
+        w = alloc.forward(act.columns(*(f"thrust_{i}" for i in range(1, 5))),
+                          act.columns(*(f"servo_{i}" for i in range(1, 5))))
+        w = hold(np.asarray(act.t_ns), w, s.t_ns)
+        src = "actuators"
+    else:
+        w = s.applied
+        src = s.wrench_source
+    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p
+    if "human_wrench_truth" in log and log["human_wrench_truth"].has("tx"):
+        h = log["human_wrench_truth"]
+        t = t + hold(np.asarray(h.t_ns), h.columns("tx", "ty", "tz"), s.t_ns)
+        src += " + human_wrench_truth"
+    return t, src
+
+
+def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: MassResult,
+                     segment: int = 0, window_s: float = 0.051) -> InertiaResult:
+    """diag(J) of mass segment ``segment`` (see the module docstring)."""
+    seg = mass.segments[segment]
+    a = int(np.searchsorted(s.t_s, seg.t_start_s))
+    b = int(np.searchsorted(s.t_s, seg.t_end_s, side="right"))
+    com = np.array([*seg.com_offset_m, 0.0]) if all(np.isfinite(seg.com_offset_m)) else np.zeros(3)
+    torque, src = _torque(log, params, s, com)
+    win = max(5, round(window_s / s.dt) | 1)
+    alpha = savgol_filter(s.gyro, win, 3, deriv=1, delta=s.dt, axis=0)  # angular acceleration, rad/s^2
+    # the derivative's noise floor: high-pass residual of the gyro through the same derivative
+    resid = s.gyro - savgol_filter(s.gyro, win, 3, axis=0)
+    noise = np.std(savgol_filter(resid, win, 3, deriv=1, delta=s.dt, axis=0), axis=0) + 1e-12
+    idx = np.arange(a, b)
+    if "human_wrench_truth" not in log:  # unknown human torque: contact-free samples only
+        from .mass import quiet_mask
+
+        idx = idx[quiet_mask(s, params.nominal.handle_arm, 1.5, 0.5)[idx]]
+    idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
+    A = alpha[idx]
+    T = torque[idx]
+    J0 = np.asarray(params.nominal.inertia, dtype=float)
+    for _ in range(2):  # gyroscopic term W x J W with the current estimate
+        w = s.gyro[idx]
+        T_eff = T - np.cross(w, w * J0)
+        J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(A[:, i] @ A[:, i], 1e-30)) for i in range(3)])
+        J0 = np.where(np.isfinite(J_est) & (J_est > 0), J_est, J0)
+    snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
+    G = A.T @ A if len(idx) else np.eye(3)
+    cond = float(np.linalg.cond(G / np.maximum(np.diag(G), 1e-30)[:, None])) if len(idx) else float("inf")
+    std = _bootstrap_std(A, T_eff, round(0.5 / s.dt))
+    ident = [bool(snr[i] >= SNR_MIN and cond <= COND_MAX and np.isfinite(J_est[i]) and J_est[i] > 0)
+             for i in range(3)]
+    return InertiaResult(
+        [float(J_est[i]) if ident[i] else None for i in range(3)],
+        [float(std[i]) if ident[i] else None for i in range(3)],
+        ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s),
+    )
+
+
+def _bootstrap_std(A: FloatArray, T: FloatArray, block: int, draws: int = 200) -> FloatArray:
+    n = len(A)
+    if n < 4 * block or block < 1:
+        return np.full(3, np.nan)
+    rng = np.random.default_rng(0)  # deterministic report
+    nb = n // block
+    Ab = A[: nb * block].reshape(nb, block, 3)
+    Tb = T[: nb * block].reshape(nb, block, 3)
+    num = np.einsum("bki,bki->bi", Ab, Tb)
+    den = np.einsum("bki,bki->bi", Ab, Ab)
+    picks = rng.integers(0, nb, (draws, nb))
+    est = num[picks].sum(axis=1) / np.maximum(den[picks].sum(axis=1), 1e-30)
+    out: FloatArray = np.std(est, axis=0)
+    return out

@@ -1,0 +1,64 @@
+"""Inertia with its identifiability report, and palletrone-ident's report (issue 4, first slice)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ident.cli import main
+from ident.inertia import identify_inertia
+from ident.mass import flight_signals, identify_mass
+from palletrone_logs import FlightLog, load
+from palletrone_logs.samples import sample_path
+from replay.params import load_profile
+
+PAPER = load_profile("paper")
+J_VEHICLE = 0.458  # replay/profiles/paper.toml: a uniform 0.6 m cube of 7.635 kg
+
+
+def _inertia(log: FlightLog, segment: int = 0):  # type: ignore[no-untyped-def]
+    s = flight_signals(log, PAPER)
+    return identify_inertia(log, PAPER, s, identify_mass(log, PAPER, s), segment)
+
+
+def test_inertia_recovered_with_excitation() -> None:
+    log = load(sample_path("ident-excitation.mcap"))
+    res = _inertia(log, 0)
+    assert res.identifiable == [True, True, True]
+    assert res.J_diag == pytest.approx([J_VEHICLE] * 3, rel=0.10)  # issue 4: J diag within 10 %
+    assert all(s is not None and s < 0.05 for s in res.J_std)
+
+
+def test_inertia_not_identifiable_without_excitation() -> None:
+    res = _inertia(load(sample_path("exp2-pulley.mcap")))  # a tether pulling along x: no rotation to speak of
+    assert res.identifiable == [False, False, False]
+    assert res.J_diag == [None, None, None]  # reported as not identifiable, never as a number
+
+
+def test_ident_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([str(sample_path("ident-excitation.mcap")), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert set(rep) >= {"mass_segments", "mass_methods", "com_offset_m", "inertia", "handle_arm_m", "warnings"}
+    assert set(rep["mass_segments"][0]) == {"t_start_s", "t_end_s", "mass_kg", "mass_std_kg"}
+    assert [round(s["t_start_s"]) for s in rep["mass_segments"]] == [0, 6]
+    assert set(rep["inertia"]) >= {"J_diag", "J_std", "identifiable"}
+    assert rep["com_offset_m"] == pytest.approx([0.0277, 0.0139], abs=0.01)  # sample_logs/README.md
+    assert set(rep["mass_methods"]) == {"force_balance", "dob_bias", "vertical_ls"}
+
+
+def test_ident_cli_text_and_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    assert main([]) == 0  # the bundled default flight (exp3-cargo)
+    out = capsys.readouterr().out
+    assert "exp3-cargo.mcap" in out and "mass 10.5" in out
+    bad = tmp_path / "x.mcap"
+    bad.write_bytes(b"nope")
+    assert main([str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(bad) in err
+
+
+def test_no_accelerometer_is_a_clear_error(lab_bags: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main([str(lab_bags / "_2023-10-17-16-54-45.bag")]) == 2
+    assert "imu" in capsys.readouterr().err
