@@ -43,6 +43,12 @@ def identify(log: Any, params: Any) -> dict[str, Any]:
                 warnings.append(f"inertia J_{axis}{axis} (segment {i}) not identifiable: excitation SNR "
                                 f"{r.excitation_snr['xyz'.index(axis)]:.1f} (needs >= 5), condition number "
                                 f"{r.condition_number:.0f}")
+    from .frf import frequency_response, frf_json
+
+    frf = frequency_response(log, params, mass.segments[0].mass_kg)
+    out["frf"] = frf_json(frf)
+    if not frf["fidelity"]["points"]:
+        warnings.append("frequency response: " + frf["fidelity"]["note"])
     out["warnings"] = warnings
     return out
 
@@ -74,6 +80,11 @@ def format_report(path: Path, rep: dict[str, Any]) -> str:
     for i, inr in enumerate(rep["inertia_by_segment"]):
         js = ", ".join("not identifiable" if j is None else _f(j) for j in inr["J_diag"])
         lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m² (torque from {inr['torque_source']})")
+    fid = rep["frf"]["fidelity"]
+    if fid.get("points"):
+        lines.append(f"  pHRI fidelity (x, {fid['band_hz'][0]:.2f}-{fid['band_hz'][1]:.2f} Hz, coherence >= 0.8): "
+                     f"{_f(fid['mag_dev_db_rms'], '.2f')} dB / {_f(fid['phase_dev_deg_rms'], '.1f')} deg RMS from the "
+                     f"nominal Eq. (11); {_f(fid['model_mag_dev_db_rms'], '.2f')} dB from the model Eq. (10)")
     for w in rep["warnings"]:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)

@@ -46,6 +46,8 @@ def test_ident_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert set(rep["inertia"]) >= {"J_diag", "J_std", "identifiable"}
     assert rep["com_offset_m"] == pytest.approx([0.0277, 0.0139], abs=0.01)  # sample_logs/README.md
     assert set(rep["mass_methods"]) == {"force_balance", "dob_bias", "vertical_ls"}
+    assert set(rep["frf"]) >= {"freq_hz", "H1", "coherence", "model", "nominal", "fidelity"}
+    assert len(rep["frf"]["freq_hz"]) == len(rep["frf"]["H1"]["mag_db"]) == len(rep["frf"]["coherence"])
 
 
 def test_ident_cli_text_and_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
