@@ -20,7 +20,7 @@ Three independent mass routes, per mass segment:
 
 Cargo events: a per-sample mass ``m_k = (F_p,z + f_ho,z) / f_z`` (the specific force drops the moment a mass is
 added, before the controller reacts) is averaged in 50 ms bins, median-filtered over 1 s against the pulses of
-pushes, and split by binary segmentation of mean shifts (BIC penalty), keeping shifts of at least ``min_cargo_kg``;
+pushes, and split by binary segmentation of mean shifts (4 × BIC penalty), keeping shifts of at least ``min_cargo_kg``;
 each event is then placed on the raw samples within 0.5 s. A recursive least-squares estimate with forgetting is
 reported beside it (the "recursive mass estimate").
 """
@@ -78,7 +78,8 @@ def _bins(x: FloatArray, per_bin: int) -> FloatArray:
 
 def change_points(y: FloatArray, min_size: int, penalty: float | None = None) -> list[int]:
     """Indices where the mean of ``y`` (M,) shifts: binary segmentation, a split kept when it lowers the squared
-    error by more than ``penalty`` (default BIC: ``2 sigma² ln M``, sigma from the median absolute difference)."""
+    error by more than ``penalty`` (default four times the BIC penalty ``2 sigma² ln M``, a conservative choice
+    against spurious splits; sigma from the median absolute difference)."""
     y = np.asarray(y, dtype=float)
     m = len(y)
     if m < 2 * min_size:
