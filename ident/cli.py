@@ -1,8 +1,11 @@
 """``palletrone-ident``: what the vehicle really weighed and how it responded, from a recorded flight.
 
     palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json]
+    palletrone-ident batch PATH... -o results.parquet [--jobs N] [--dask-scheduler ADDRESS] [--force]
+    palletrone-ident compare LOG [--topics F] [--estimators dob,kf,ukf,momentum] [--json] [-o OUT.parquet]
 
 Without LOG the bundled default flight is identified. Times in the report are seconds from the first IMU sample.
+The sub-commands live in their own modules (``ident.batch``, ``ident.compare``); this module dispatches to them.
 """
 
 from __future__ import annotations
@@ -109,8 +112,18 @@ def handle(args: argparse.Namespace) -> int:
     return clikit.EXIT_OK
 
 
+SUBCOMMANDS = {"batch": "ident.batch", "compare": "ident.compare"}
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return clikit.run(PROG, build_parser(), handle, argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] in SUBCOMMANDS:
+        # A path literally named "batch" or "compare" can be given as ./batch.
+        import importlib
+
+        module = importlib.import_module(SUBCOMMANDS[args[0]])
+        return int(module.main(args[1:]))
+    return clikit.run(PROG, build_parser(), handle, args)
 
 
 if __name__ == "__main__":
