@@ -74,7 +74,7 @@ def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tupl
     if "wrench_cmd" in log:
         wc = log["wrench_cmd"]
         res = alloc.inverse(wc.columns("fx", "fy", "fz", "tx", "ty", "tz"))
-        applied = alloc.forward(res.thrust, res.tilt)
+        applied = alloc.applied(res)
         prev = np.vstack([nominal_applied_wrench(params)[None, :], applied[:-1]])  # the DOB sees sample k-1
         return hold(np.asarray(wc.t_ns), prev, t), "wrench_cmd"
     if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):

@@ -172,7 +172,10 @@ def _forward(A: Any, thrust: Any, tilt: Any) -> Any:
 
 @njit(cache=True, error_model="numpy", inline="always")
 def _inverse(A_pinv: Any, lims: Any, W: Any, u: Any, thrust: Any, tilt: Any) -> float:
-    """``Allocator.inverse`` of one wrench: saturated thrusts and tilts; returns 1.0 if any actuator clipped."""
+    """``Allocator.inverse`` of one wrench: saturated thrusts and tilts; returns 1.0 if any actuator clipped.
+
+    ``u`` (8,) is left holding ``(F_i sin theta_i, F_i cos theta_i)`` of the *saturated* commands, as
+    ``Allocator.applied`` forms them (``sin theta = u_s / |u|`` where the servo was not clipped)."""
     for m in range(8):
         acc = 0.0
         for c in range(6):
@@ -180,13 +183,32 @@ def _inverse(A_pinv: Any, lims: Any, W: Any, u: Any, thrust: Any, tilt: Any) -> 
         u[m] = acc
     sat = 0.0
     for i in range(4):
-        t_raw = math.hypot(u[2 * i], u[2 * i + 1])
-        a_raw = math.atan2(u[2 * i], u[2 * i + 1])
+        us, uc = u[2 * i], u[2 * i + 1]
+        t_raw = math.hypot(us, uc)
+        a_raw = math.atan2(us, uc)
         thrust[i] = _clip(t_raw, lims[0], lims[1])
         tilt[i] = _clip(a_raw, -lims[2], lims[2])
         if thrust[i] != t_raw or tilt[i] != a_raw:
             sat = 1.0
+        if tilt[i] == a_raw and t_raw > 0.0:
+            s_t, c_t = us / t_raw, uc / t_raw
+        else:
+            s_t, c_t = math.sin(tilt[i]), math.cos(tilt[i])
+        u[2 * i], u[2 * i + 1] = thrust[i] * s_t, thrust[i] * c_t
     return sat
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _apply(A: Any, u: Any) -> Any:
+    """``W = A u`` for the (8,) ``u`` :func:`_inverse` leaves; a 6-tuple."""
+
+    def row(r: int) -> Any:
+        return (
+            u[0] * A[r, 0] + u[1] * A[r, 1] + u[2] * A[r, 2] + u[3] * A[r, 3]
+            + u[4] * A[r, 4] + u[5] * A[r, 5] + u[6] * A[r, 6] + u[7] * A[r, 7]
+        )  # fmt: skip
+
+    return row(0), row(1), row(2), row(3), row(4), row(5)
 
 
 # -- rigid body ------------------------------------------------------------------------------------------------------
@@ -326,7 +348,7 @@ def _closed_loop(
     seg_Jinv: Any,
     A_plant: Any,
     handle: Any,
-    plant_f: Any,  # gravity, h, a_m, a_s, control period dt
+    plant_f: Any,  # gravity, h, a_m, a_s, control period dt, c_m, c_s (mean-lag factors)
     substeps: int,
     pose_every: int,
     accel_bias: Any,
@@ -348,6 +370,7 @@ def _closed_loop(
         raise ValueError("out must be (n, N_COLUMNS)")
     handle_arm, adm_on, m_bar, g_ctrl = ctrl_f[0], ctrl_f[1] != 0.0, ctrl_f[2], ctrl_f[3]
     g, h, a_m, a_s, dt = plant_f[0], plant_f[1], plant_f[2], plant_f[3], plant_f[4]
+    c_m, c_s = plant_f[5], plant_f[6]
     pul_on, pul_m, pul_drop, pul_g = pulley[0] != 0.0, pulley[1], pulley[2], pulley[3]
     pd0, pd1, pd2 = pulley[4], pulley[5], pulley[6]
     n_lat = pose_buf.shape[0]
@@ -374,6 +397,8 @@ def _closed_loop(
     u8 = np.empty(8)
     th_cmd = np.empty(4)
     ti_cmd = np.empty(4)
+    th_mean = np.empty(4)
+    ti_mean = np.empty(4)
     for k in range(n):
         # cargo events: the body origin and its velocity are kept, the CoM moves (Plant.transfer_state)
         while seg < seg_start.shape[0] and seg_start[seg] <= k:
@@ -400,7 +425,7 @@ def _closed_loop(
             if fallen < pul_drop:
                 tension = max(0.0, pul_m * (pul_g - a_w))  # m_w (g - a_w), slack at 0
             ex0, ex1, ex2 = ex0 + tension * pd0, ex1 + tension * pd1, ex2 + tension * pd2
-        # sensors (Plant.measure); this body wrench is also the first sub-step's
+        # sensors (Plant.measure), from the actuators' state at this sample
         R = _quat_R(s[6], s[7], s[8], s[9])
         eb = _rot_T(R, ex0, ex1, ex2)
         FT = _body_wrench(_forward(A_plant, thrust, tilt), com, handle, hk, eb)
@@ -464,7 +489,7 @@ def _closed_loop(
         wcmd[0], wcmd[1], wcmd[2] = fb[0] - e_f[0], fb[1] - e_f[1], fb[2] - e_f[2]
         wcmd[3], wcmd[4], wcmd[5] = tq0 - e_t[0], tq1 - e_t[1], tq2 - e_t[2]
         sat = _inverse(A_pinv, alloc_lims, wcmd, u8, th_cmd, ti_cmd)
-        Wa = _forward(A_ctrl, th_cmd, ti_cmd)
+        Wa = _apply(A_ctrl, u8)  # Allocator.applied
         for i in range(6):
             wa[i] = Wa[i]
         # log sample k
@@ -510,12 +535,15 @@ def _closed_loop(
         out[k, O_M_POS], out[k, O_M_POS + 1], out[k, O_M_POS + 2] = mp0, mp1, mp2
         out[k, O_M_VEL], out[k, O_M_VEL + 1], out[k, O_M_VEL + 2] = mv0, mv1, mv2
         vp0, vp1, vp2 = s[3], s[4], s[5]
-        # plant (Plant.step): commands held, RK4 sub-steps with the motor and servo lags
+        # plant (Plant.step): commands held, RK4 sub-steps with the actuators' mean over each (motor, servo lags)
         for sub in range(substeps):
             if sub:
                 R = _quat_R(s[6], s[7], s[8], s[9])
                 eb = _rot_T(R, ex0, ex1, ex2)
-                FT = _body_wrench(_forward(A_plant, thrust, tilt), com, handle, hk, eb)
+            for i in range(4):
+                th_mean[i] = thrust[i] + (th_cmd[i] - thrust[i]) * c_m
+                ti_mean[i] = tilt[i] + (ti_cmd[i] - tilt[i]) * c_s
+            FT = _body_wrench(_forward(A_plant, th_mean, ti_mean), com, handle, hk, eb)
             _rk4(s, FT, h, mass, g, J, Ji)
             for i in range(4):
                 thrust[i] = thrust[i] + (th_cmd[i] - thrust[i]) * a_m
@@ -588,7 +616,7 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
     plants = _segments(setup)
     p0 = setup.plant
     if any(p.substeps != p0.substeps or p.pose_every != p0.pose_every or p.lag_factors() != p0.lag_factors()
-           or p.gravity != p0.gravity for p in plants):  # fmt: skip
+           or p.mean_lag_factors() != p0.mean_lag_factors() or p.gravity != p0.gravity for p in plants):  # fmt: skip
         raise ValueError("cargo segments must share the integration and sensor settings")
     seg_start = np.array([k for k, _ in setup.events if k <= setup.n - 1], dtype=np.int64)
     ps = p0.hover_state()
@@ -615,7 +643,7 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
         np.array([np.linalg.inv(p.inertia) for p in plants], dtype=float),
         np.ascontiguousarray(p0.allocator.A, dtype=float),
         np.asarray(p0.handle, dtype=float),
-        np.array([p0.gravity, h, a_m, a_s, setup.dt]),
+        np.array([p0.gravity, h, a_m, a_s, setup.dt, *p0.mean_lag_factors()]),
         int(p0.substeps),
         int(p0.pose_every),
         np.asarray(p0.accel_bias, dtype=float),

@@ -7,7 +7,11 @@ commands through first-order lags (exact zero-order-hold update ``x += (cmd - x)
 Forces: the allocation's forward map gives ``F_p`` and the torque about the body origin ``T_o``; about the CoM
 ``T_p = T_o - p_c x F_p``. The human wrench ``(H_f, H_t)`` (body FRD) acts at the handle, Eq. (2):
 ``F = F_p + H_f``, ``T = T_p + H_t + (p_h - p_c) x H_f``. Eq. (1): ``m v' = R F + m g e_z``,
-``J omega' = T - omega x J omega``; integrated with RK4 in ``substeps`` sub-steps of each control period.
+``J omega' = T - omega x J omega``; integrated with RK4 in ``substeps`` sub-steps of each control period, the
+actuators held at their exact mean over the sub-step (the lags' closed-form response averaged), which makes the
+held wrench second-order accurate. One sub-step (the default) is converged at 1 kHz: against sixteen it differs by
+~1 µm in position on a vigorous manoeuvre (holding the sub-step's *initial* actuators instead, the error is
+first-order: ~1 mm with one sub-step, 0.6 mm with two); ``tests/replay/test_physics.py::test_one_substep_is_converged``.
 
 Cargo (:class:`Cargo`) adds a point mass on the body: total mass, CoM and inertia (parallel-axis theorem) change.
 
@@ -17,8 +21,8 @@ NED) at ``pose_rate_hz`` with ``pose_latency_s`` latency.
 
 Noise has a fixed layout, :data:`NOISE_LAYOUT`: 15 values per sample (accel, gyro, attitude, position, velocity,
 3 each), standard normals scaled by :attr:`Plant.noise_std`. :meth:`Plant.draw_noise` draws a whole run at once,
-``rng.standard_normal((n, 15)) * noise_std``, so any implementation given that array uses the same noise; the
-layout does not depend on which standard deviations are zero.
+``rng.standard_normal((n, 15), dtype=float32) * noise_std``, so any implementation given that array uses the same
+noise; the layout does not depend on which standard deviations are zero.
 """
 
 from __future__ import annotations
@@ -98,7 +102,7 @@ class Plant:
 
     @classmethod
     def from_params(
-        cls, params: Params, cargo: Cargo | None = None, *, ideal_sensors: bool = False, substeps: int = 2
+        cls, params: Params, cargo: Cargo | None = None, *, ideal_sensors: bool = False, substeps: int = 1
     ) -> Plant:
         veh, sen = params.vehicle, params.sensors
         c = cargo or Cargo()
@@ -189,6 +193,16 @@ class Plant:
         a_s = 1.0 - float(np.exp(-h / self.servo_tau)) if self.servo_tau > 0 else 1.0
         return h, a_m, a_s
 
+    def mean_lag_factors(self) -> tuple[float, float]:
+        """Factors ``c = 1 - (tau/h)(1 - exp(-h/tau))`` of the motor and servo lags: over a sub-step the lag's exact
+        mean is ``x + (cmd - x) c`` (the integral of ``cmd + (x - cmd) exp(-t/tau)`` over ``[0, h]``, divided by h)."""
+        h = self.dt / self.substeps
+
+        def c(tau: float) -> float:
+            return 1.0 - tau / h * -float(np.expm1(-h / tau)) if tau > 0 else 1.0
+
+        return c(self.motor_tau), c(self.servo_tau)
+
     def body_wrench(
         self, thrust: ArrayLike, tilt: ArrayLike, human: ArrayLike, external: ArrayLike | None = None
     ) -> tuple[FloatArray, FloatArray]:
@@ -238,12 +252,14 @@ class Plant:
         """Advance one control period ``dt`` with commands held (ZOH), the human wrench (6,) body FRD held, and an
         optional force ``external_world`` (3,) N world NED at the CoM held (rotated into the body at each sub-step)."""
         h, a_m, a_s = self.lag_factors()
+        c_m, c_s = self.mean_lag_factors()
         F_cmd, th_cmd = np.asarray(thrust_cmd, dtype=float), np.asarray(tilt_cmd, dtype=float)
         thrust, tilt = state.thrust, state.tilt
         s: _Rigid = (state.p, state.v, state.q, state.omega)
         for _ in range(self.substeps):
             ext = None if external_world is None else matrix_from_quat(s[2]).T @ np.asarray(external_world, float)
-            F, T = self.body_wrench(thrust, tilt, human, ext)
+            # the actuators' mean over the sub-step (exact for the lags) makes the held wrench second-order accurate
+            F, T = self.body_wrench(thrust + (F_cmd - thrust) * c_m, tilt + (th_cmd - tilt) * c_s, human, ext)
             s = self._rk4(s, F, T, h)
             thrust = thrust + (F_cmd - thrust) * a_m  # first-order motor lag, exact ZOH update
             tilt = tilt + (th_cmd - tilt) * a_s  # first-order servo lag
@@ -266,7 +282,9 @@ class Plant:
 
     def draw_noise(self, rng: np.random.Generator, n: int) -> FloatArray:
         """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units."""
-        out: FloatArray = rng.standard_normal((n, 3 * len(NOISE_LAYOUT))) * self.noise_std
+        # standard normals drawn in single precision (twice as fast; 7 digits are plenty for sensor noise), scaled
+        # in double
+        out: FloatArray = rng.standard_normal((n, 3 * len(NOISE_LAYOUT)), dtype=np.float32) * self.noise_std
         return out
 
     def measure(

@@ -115,7 +115,7 @@ class Controller:
         s_rc, y_rc = self.rotational.step(state.rotational, u_rc)
         wrench_cmd = np.concatenate([compensate(y_tc[6:9], e_f), compensate(y_rc[3:6], e_t)])  # Eq. (4)
         alloc = self.allocator.inverse(wrench_cmd)
-        applied = self.allocator.forward(alloc.thrust[0], alloc.tilt[0])
+        applied = self.allocator.applied(alloc)[0]
         signals = {
             "u_tdob": u_tdob,
             "u_rdob": u_rdob,
@@ -186,7 +186,7 @@ def nominal_applied_wrench(params: Params) -> FloatArray:
     alone, so an offline replay of a simulated log reproduces the on-board estimates exactly."""
     alloc = Allocator.from_geometry(params.vehicle.rotors)
     res = alloc.inverse(np.array([0.0, 0.0, -params.nominal.mass * params.vehicle.gravity, 0.0, 0.0, 0.0]))
-    w: FloatArray = alloc.forward(res.thrust[0], res.tilt[0])
+    w: FloatArray = alloc.applied(res)[0]
     return w
 
 

@@ -54,6 +54,8 @@ class AllocationResult:
     thrust_saturated: BoolArray
     tilt_saturated: BoolArray
     saturated: BoolArray
+    sin_tilt: FloatArray
+    cos_tilt: FloatArray
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,20 @@ class Allocator:
         tilt = np.clip(tilt_raw, -self.servo_limit, self.servo_limit)
         ts = thrust != thrust_raw
         ss = tilt != tilt_raw
-        return AllocationResult(thrust, tilt, thrust_raw, tilt_raw, ts, ss, ts.any(axis=1) | ss.any(axis=1))
+        exact = ~ss & (thrust_raw > 0.0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sin_t = np.where(exact, u[..., 0] / thrust_raw, np.sin(tilt))
+            cos_t = np.where(exact, u[..., 1] / thrust_raw, np.cos(tilt))
+        return AllocationResult(thrust, tilt, thrust_raw, tilt_raw, ts, ss, ts.any(axis=1) | ss.any(axis=1), sin_t,
+                                cos_t)
+
+    def applied(self, res: AllocationResult) -> FloatArray:
+        """The wrench ``(N, 6)`` N, N m body FRD that ``res`` produces: ``forward(res.thrust, res.tilt)``, with the
+        sines and cosines the inverse already knows (equal to rounding)."""
+        F = res.thrust
+        u = np.stack([F * res.sin_tilt, F * res.cos_tilt], axis=-1).reshape(*F.shape[:-1], 8)
+        W: FloatArray = u @ self.A.T  # W = A u
+        return W
 
     def forward(self, thrust: ArrayLike, tilt: ArrayLike) -> FloatArray:
         """Thrusts ``(..., 4)`` N and tilts ``(..., 4)`` rad -> wrench ``(..., 6)`` N, N m body FRD."""

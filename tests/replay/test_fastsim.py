@@ -118,7 +118,10 @@ def test_saturation_and_pid_limits(paper: Params) -> None:
 def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
     setup = prepare(paper, 0.05, seed=11)
     plant = setup.plant
-    expected = np.random.default_rng(11).standard_normal((50, 3 * len(NOISE_LAYOUT))) * plant.noise_std
+    # single-precision standard normals scaled in double (Plant.draw_noise)
+    rng = np.random.default_rng(11)
+    expected = rng.standard_normal((50, 3 * len(NOISE_LAYOUT)), dtype=np.float32) * plant.noise_std
+    assert expected.dtype == np.float64
     np.testing.assert_array_equal(setup.noise, expected)
     sen = paper.sensors
     stds = [sen.accel_noise_std, sen.gyro_noise_std, sen.attitude_noise_std, sen.position_noise_std]

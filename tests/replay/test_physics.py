@@ -152,3 +152,29 @@ def test_noise_is_seeded_and_sensor_model_has_bias_and_noise(paper: Params) -> N
     np.testing.assert_allclose(f.std(0), paper.sensors.accel_noise_std, rtol=0.1)
     ideal = Plant.from_params(paper, ideal_sensors=True)
     np.testing.assert_allclose(ideal.measure(ideal.hover_state(), np.zeros(6)).f_imu, [0.0, 0.0, -g], atol=1e-12)
+
+
+def test_one_substep_is_converged(paper: Params) -> None:
+    """The plant's default of one RK4 step per 1 ms control period (actuators at their mean over it), against eight
+    sub-steps on a manoeuvre with a push, a downward push, a yaw twist and cargo loaded mid-run: the difference is
+    far below the pose noise (1 mm, ``sensors.position_std`` of the paper profile)."""
+    from dataclasses import replace
+
+    from replay.scenarios import pulse
+    from replay.sim import prepare, run_python
+
+    t = np.arange(1500) * paper.loop.dt
+    human = np.zeros((t.size, 6))
+    human[:, 0] = 20.0 * pulse(t, 0.1, 0.8, 0.1)  # N forward
+    human[:, 2] = 15.0 * pulse(t, 0.5, 1.2, 0.1)  # N down
+    human[:, 5] = 2.0 * pulse(t, 0.3, 1.0, 0.1)  # N m yaw
+    setup = prepare(paper, 1.5, human=human, cargo_events=((0.7, Cargo(2.0, (0.1, 0.05, -0.2))),),
+                    ideal_sensors=True)
+    assert setup.plant.substeps == 1
+    fine = run_python(replace(setup, plant=replace(setup.plant, substeps=8)))
+    coarse = run_python(setup)
+    # measured 1.3e-6 m and 2.3e-6 rad against sixteen sub-steps (holding the initial actuators instead: 1.2e-3 m)
+    assert np.max(np.abs(fine.signals["position"] - coarse.signals["position"])) < 1e-5
+    assert np.max(np.abs(fine.signals["euler"] - coarse.signals["euler"])) < 1e-5
+    # the pushes moved the vehicle: the comparison is not between two hovering runs
+    assert np.max(np.abs(coarse.signals["position"])) > 1e-2
