@@ -1,0 +1,66 @@
+"""Estimators of the external and the human wrench, side by side with the paper's DOB (issue 5).
+
+Every estimator is an adapter of ours (filterpy never appears in the API): it takes :class:`FlightInputs` (a flight
+log and the parameter set) and returns an :class:`EstimatorOutput` on the IMU stamps — the external wrench
+``[E_f, E_t]`` (N, 6) and the human wrench ``[f_x, f_y, f_z, t_z]`` (N, 4), body FRD, N and N·m.
+
+=================  =================================================================================  ================
+name               what                                                                               needs
+=================  =================================================================================  ================
+``dob``            the paper's DOB, ``replay.estimate.estimate`` (Fig. 3, Eq. 8)                       imu, wrench
+``kf``             = ``kf-res-dob``: per-axis KF [v, F_e] on the residual m̄ f_imu - F_p, DOB    imu, wrench
+                   bandwidth, with the rotational twin [ω, τ_e] on the gyro
+``kf-res-noise``   the same, tuned from the flight's own noise levels                                 imu, wrench
+``kf-vel-dob``     per-axis KF [v, F_e] on the measured velocity (world), DOB bandwidth               + pose, velocity
+``kf-vel-noise``   the same, tuned from the flight's noise levels                                     + pose, velocity
+``ukf``            6-DoF UKF [p, v, attitude, ω, F_e, τ_e] on IMU + pose                               + pose
+``ukf-dm``         the UKF augmented with Δm (cargo weight apart from the handle force)                + pose
+``momentum``       momentum-based observer (Tomić et al.)                                             + pose, velocity
+=================  =================================================================================  ================
+
+"wrench" = ``wrench_cmd`` or ``actuators`` (the applied wrench, ``replay.estimate.applied_wrench``). Fast engines by
+default (steady-state KF with ``lfilter``, compiled UKF and observer loops); the filterpy / Python references are
+selected with ``engine=``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from .base import HUMAN_CHANNELS, EstimatorError, EstimatorOutput, FlightInputs
+from .dob import dob_estimate
+from .kf import kf_estimate
+from .momentum import momentum_estimate
+from .ukf import ukf_estimate
+
+__all__ = ["DEFAULT_ESTIMATORS", "ESTIMATORS", "HUMAN_CHANNELS", "EstimatorError", "EstimatorOutput",
+           "FlightInputs", "run_estimator", "warm_up"]
+
+Runner = Callable[[FlightInputs, str], EstimatorOutput]
+
+ESTIMATORS: dict[str, Runner] = {
+    "dob": lambda inp, engine: dob_estimate(inp),
+    "kf": lambda inp, engine: kf_estimate(inp, "residual", "dob", engine or "fast", name="kf"),
+    "kf-res-noise": lambda inp, engine: kf_estimate(inp, "residual", "noise", engine or "fast", name="kf-res-noise"),
+    "kf-vel-dob": lambda inp, engine: kf_estimate(inp, "velocity", "dob", engine or "fast", name="kf-vel-dob"),
+    "kf-vel-noise": lambda inp, engine: kf_estimate(inp, "velocity", "noise", engine or "fast", name="kf-vel-noise"),
+    "ukf": lambda inp, engine: ukf_estimate(inp, False, engine or "numba", name="ukf"),
+    "ukf-dm": lambda inp, engine: ukf_estimate(inp, True, engine or "numba", name="ukf-dm"),
+    "momentum": lambda inp, engine: momentum_estimate(inp, engine or "numba", name="momentum"),
+}
+DEFAULT_ESTIMATORS = ("dob", "kf", "ukf", "momentum")
+
+
+def run_estimator(name: str, inp: FlightInputs, engine: str = "") -> EstimatorOutput:
+    """Run estimator ``name`` (a key of :data:`ESTIMATORS`) on ``inp``; ``engine`` "" = its fast engine."""
+    if name not in ESTIMATORS:
+        raise EstimatorError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}")
+    return ESTIMATORS[name](inp, engine)
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the compiled loops, so that timings exclude compilation."""
+    from . import momentum, ukf
+
+    momentum.warm_up()
+    ukf.warm_up()

@@ -1,0 +1,94 @@
+"""Estimators of issue 5: the fast paths against filterpy / Python references, the tunings' bandwidths, and the
+recovery of a known push from seeded simulations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ident.estimators import ESTIMATORS, FlightInputs, momentum, run_estimator, ukf
+from ident.estimators import kf as kfm
+from palletrone_logs import FlightLog
+from replay.errors import MissingStreamError
+from replay.params import load_profile
+from replay.scenarios import get_scenario
+from replay.simlog import run_scenario, to_flight_log
+
+PAPER = load_profile("paper")
+
+
+def _sim(name: str, duration: float, seed: int = 3) -> FlightLog:
+    return to_flight_log(run_scenario(get_scenario(name), PAPER, seed=seed, duration=duration), PAPER, name=name)
+
+
+@pytest.fixture(scope="module")
+def cargo4() -> FlightInputs:
+    return FlightInputs(_sim("exp3-cargo", 4.0), PAPER)
+
+
+@pytest.fixture(scope="module")
+def pushes() -> FlightInputs:
+    # exp1-4dof: +15 N along body x at the handle, 0.8-2.0 s with 0.3 s ramps (replay/scenarios.py _exp1)
+    return FlightInputs(_sim("exp1-4dof", 2.2), PAPER)
+
+
+@pytest.mark.parametrize(("form", "tuning"), [("residual", "dob"), ("residual", "noise"), ("velocity", "dob"),
+                                              ("velocity", "noise")])
+def test_steady_state_kf_matches_filterpy(cargo4: FlightInputs, form: str, tuning: str) -> None:
+    fast = kfm.kf_estimate(cargo4, form, tuning, "fast")
+    ref = kfm.kf_estimate(cargo4, form, tuning, "filterpy")
+    start = round(3.0 / cargo4.dt)  # issue 5: <= 1e-9 after convergence (the filterpy covariance settles in ~3 s)
+    assert np.max(np.abs(fast.wrench[start:] - ref.wrench[start:])) <= 1e-9
+    assert np.max(np.abs(fast.wrench[:50] - ref.wrench[:50])) > 1e-6  # before convergence they differ: a real check
+
+
+def test_kf_dob_tuning_has_the_dob_bandwidth(cargo4: FlightInputs) -> None:
+    dt = cargo4.dt
+    models, _, _ = kfm._translational(cargo4, "residual", "dob")
+    wc = PAPER.dob.translational.horizontal.cutoff
+    # residual form: a first-order low-pass F_k = (1 - K) F_{k-1} + K z_k with pole exp(-wc dt), like Q_t^h (15 rad/s)
+    assert 1.0 - kfm.steady_state_gain(models[0])[1] == pytest.approx(np.exp(-wc * dt), rel=1e-3)
+    # velocity form / rotational twin: the closed-loop poles are a Butterworth pair at wc (like the 2nd-order Q_r)
+    for model, cutoff in ((kfm._translational(cargo4, "velocity", "dob")[0][0], wc),
+                          (kfm._rotational(cargo4, "dob")[0][2], PAPER.dob.rotational.yaw.cutoff)):
+        K = kfm.steady_state_gain(model)
+        poles = np.log(np.linalg.eigvals((np.eye(2) - np.outer(K, model.H)) @ model.A).astype(complex)) / dt
+        assert np.abs(poles) == pytest.approx([cutoff, cutoff], rel=0.02)
+        assert np.abs(np.angle(poles)) == pytest.approx([3 * np.pi / 4] * 2, abs=0.02)
+
+
+@pytest.mark.parametrize("augmented", [False, True])
+def test_compiled_ukf_matches_filterpy(cargo4: FlightInputs, augmented: bool) -> None:
+    su = ukf.setup(cargo4, augmented).window(250)  # 250 steps, 50 of them with a pose update
+    ref = ukf.run_filterpy(su)
+    fast = ukf.run_numba(su)
+    scale = np.maximum(np.abs(ref).max(axis=0), 1e-3)
+    assert np.max(np.abs(fast - ref) / scale) <= 1e-6  # issue 5: UKF <= 1e-6 relative
+    assert np.ptp(ref[:, 12:15], axis=0).max() > 0.1  # the force states did move over the window
+
+
+def test_compiled_momentum_matches_python(cargo4: FlightInputs) -> None:
+    a = momentum.momentum_estimate(cargo4, "numba")
+    b = momentum.momentum_estimate(cargo4, "python")
+    assert np.max(np.abs(a.wrench - b.wrench)) <= 1e-9
+    assert np.max(np.abs(a.wrench[:, :2])) > 1.0
+
+
+@pytest.mark.parametrize("name", ["dob", "kf", "kf-vel-dob", "ukf", "momentum"])
+def test_estimators_recover_a_known_push(pushes: FlightInputs, name: str) -> None:
+    out = run_estimator(name, pushes)
+    plateau = (pushes.t_ns - pushes.t_ns[0] >= 1.3e9) & (pushes.t_ns - pushes.t_ns[0] <= 1.7e9)
+    fx, fy = out.human[plateau, 0].mean(), out.human[plateau, 1].mean()
+    assert fx == pytest.approx(15.0, abs=1.0)  # the 15 N push of exp1-4dof
+    assert abs(fy) < 1.0
+    quiet = (pushes.t_ns - pushes.t_ns[0] >= 0.3e9) & (pushes.t_ns - pushes.t_ns[0] <= 0.6e9)
+    assert np.abs(out.human[quiet, :3].mean(axis=0)).max() < 1.0  # before the push: no force
+
+
+def test_missing_stream_is_named(cargo4: FlightInputs) -> None:
+    log = FlightLog({n: s for n, s in cargo4.log.items() if n != "velocity"}, cargo4.log.metadata)
+    inp = FlightInputs(log, PAPER)
+    with pytest.raises(MissingStreamError, match="'velocity'"):
+        run_estimator("momentum", inp)
+    assert run_estimator("kf", inp).human.shape == (inp.n, 4)  # the residual KF needs no velocity
+    assert set(ESTIMATORS) >= {"dob", "kf", "ukf", "momentum"}
