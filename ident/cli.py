@@ -52,6 +52,13 @@ def identify(log: Any, params: Any) -> dict[str, Any]:
     out["frf"] = frf_json(frf)
     if not frf["fidelity"]["points"]:
         warnings.append("frequency response: " + frf["fidelity"]["note"])
+    from .admittance import rendered_admittance
+
+    adm = rendered_admittance(log, params, mass.segments[0].mass_kg)
+    out["rendered_admittance"] = adm
+    for ch, e in adm["channels"].items():
+        if not e["identifiable"] and "did not act" not in e["reason"]:
+            warnings.append(f"rendered admittance ({ch}) not identifiable: {e['reason']}")
     out["warnings"] = warnings
     return out
 
@@ -88,6 +95,15 @@ def format_report(path: Path, rep: dict[str, Any]) -> str:
         lines.append(f"  pHRI fidelity (x, {fid['band_hz'][0]:.2f}-{fid['band_hz'][1]:.2f} Hz, coherence >= 0.8): "
                      f"{_f(fid['mag_dev_db_rms'], '.2f')} dB / {_f(fid['phase_dev_deg_rms'], '.1f')} deg RMS from the "
                      f"nominal Eq. (11); {_f(fid['model_mag_dev_db_rms'], '.2f')} dB from the model Eq. (10)")
+    adm = rep.get("rendered_admittance", {})
+    for ch, e in adm.get("channels", {}).items():
+        if e.get("identifiable"):
+            unit = ("kg·m²", "N·m·s/rad") if ch == "yaw" else ("kg", "N·s/m")
+            model = (f"; Eq. (10) predicts {_f(e['model_M'], '.1f')} / {_f(e['model_D'], '.1f')}"
+                     if "model_M" in e else "")
+            lines.append(f"  rendered admittance {ch}: M {_f(e['M'], '.2f')} ± {_f(e['M_std'], '.2f')} {unit[0]}, "
+                         f"D {_f(e['D'], '.2f')} ± {_f(e['D_std'], '.2f')} {unit[1]} (designed {e['designed_M']:g} / "
+                         f"{e['designed_D']:g}{model}; fit r² {_f(e['r2'], '.2f')})")
     for w in rep["warnings"]:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)

@@ -48,12 +48,17 @@ def test_ident_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert set(rep["mass_methods"]) == {"force_balance", "dob_bias", "vertical_ls"}
     assert set(rep["frf"]) >= {"freq_hz", "H1", "coherence", "model", "nominal", "fidelity"}
     assert len(rep["frf"]["freq_hz"]) == len(rep["frf"]["H1"]["mag_db"]) == len(rep["frf"]["coherence"])
+    adm = rep["rendered_admittance"]["channels"]
+    assert set(adm) == {"x", "y", "z", "yaw"}
+    assert not adm["x"]["identifiable"] and "did not act" in adm["x"]["reason"]  # only vertical and yaw pushes
+    assert adm["z"]["identifiable"] and adm["z"]["designed_D"] == 30.0 and adm["z"]["M"] > 0
 
 
 def test_ident_cli_text_and_errors(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     assert main([]) == 0  # the bundled default flight (exp3-cargo)
     out = capsys.readouterr().out
     assert "exp3-cargo.mcap" in out and "mass 10.5" in out
+    assert "rendered admittance x: M" in out and "designed 0.5 / 16" in out
     bad = tmp_path / "x.mcap"
     bad.write_bytes(b"nope")
     assert main([str(bad)]) == 2
