@@ -20,6 +20,7 @@ Use it through ``simulate(..., engine="numba")`` (or ``"auto"``); :func:`run_set
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -70,22 +71,30 @@ SIGNALS: tuple[tuple[str, int], ...] = (
 )
 """Names and widths of :attr:`SimResult.signals`, in the reference's order (``Controller.step``, then the plant)."""
 
+DERIVED: frozenset[str] = frozenset(
+    {"u_tdob", "u_rdob", "u_admittance", "u_translational", "u_rotational", "human", "mass", "com"}
+)
+"""Signals the loop does not store: the blocks' input vectors are concatenations of logged signals (the DOBs see the
+wrench applied one sample earlier), ``human`` is the run's input and ``mass``/``com`` are constant per cargo segment.
+:func:`run_setup` assembles them on first access (:class:`_Signals`), so a 10-minute run touches ~30 % less memory."""
+
+LOGGED: tuple[tuple[str, int], ...] = tuple((name, w) for name, w in SIGNALS if name not in DERIVED)
+
 _N_NOISE = 3 * len(NOISE_LAYOUT)
 
 
 def _offsets() -> tuple[int, ...]:
     out, acc = [], 0
-    for _, width in SIGNALS:
+    for _, width in LOGGED:
         out.append(acc)
         acc += width
     return (*out, acc)
 
 
-# first row of each signal in the (N_COLUMNS, n) log buffer (compile-time constants for numba)
+# first column of each stored signal in the (n, N_COLUMNS) log buffer (compile-time constants for numba)
 (
-    O_U_TDOB, O_U_RDOB, O_E_F, O_E_T, O_W_HAT, O_U_ADM, O_REF, O_U_TC, O_Y_TC, O_U_RC, O_Y_RC, O_WCMD, O_WAPP,
-    O_THRUST_CMD, O_TILT_CMD, O_SAT, O_POS, O_VEL, O_EULER, O_OMEGA, O_HUMAN, O_EXT, O_TENSION, O_MASS, O_COM,
-    O_THRUST, O_TILT, O_F_IMU, O_GYRO, O_M_EULER, O_M_POS, O_M_VEL, N_COLUMNS,
+    O_E_F, O_E_T, O_W_HAT, O_REF, O_Y_TC, O_Y_RC, O_WCMD, O_WAPP, O_THRUST_CMD, O_TILT_CMD, O_SAT, O_POS, O_VEL,
+    O_EULER, O_OMEGA, O_EXT, O_TENSION, O_THRUST, O_TILT, O_F_IMU, O_GYRO, O_M_EULER, O_M_POS, O_M_VEL, N_COLUMNS,
 ) = _offsets()  # fmt: skip
 
 # -- blocks ----------------------------------------------------------------------------------------------------------
@@ -442,12 +451,8 @@ def _closed_loop(
         mv0, mv1, mv2 = pose_buf[0, 3] + nz[12], pose_buf[0, 4] + nz[13], pose_buf[0, 5] + nz[14]
         # controller (Controller.step): DOBs with the wrench applied at k-1
         u6[0], u6[1], u6[2], u6[3], u6[4], u6[5] = f0, f1, f2, wa[0], wa[1], wa[2]
-        for i in range(6):
-            out[k, O_U_TDOB + i] = u6[i]
         _lf_step(tdb, tda, tdz, tdi, tdn, u6, e_f)
         u6[0], u6[1], u6[2], u6[3], u6[4], u6[5] = g0, g1, g2, wa[3], wa[4], wa[5]
-        for i in range(6):
-            out[k, O_U_RDOB + i] = u6[i]
         _lf_step(rdb, rda, rdz, rdi, rdn, u6, e_t)
         wh0, wh1, wh2, wh3 = e_f[0], e_f[1], -e_t[1] / handle_arm, e_t[2]  # Eq. (8)
         # admittance, Eq. (5)-(6)
@@ -456,9 +461,7 @@ def _closed_loop(
         else:
             w4[0], w4[1], w4[2], w4[3] = 0.0, 0.0, 0.0, 0.0
         for i in range(4):
-            out[k, O_U_ADM + i] = w4[i]
             w4[i] = _deadzone(w4[i], deadzone[i])
-        out[k, O_U_ADM + 4] = me2
         _lf_step(avb, ava, avz, avi, avn, w4, v_body)
         cp, sp = math.cos(me2), math.sin(me2)  # measured yaw: rotate_yaw here, matrix_from_euler below
         v_w[0] = cp * v_body[0] - sp * v_body[1]
@@ -505,30 +508,21 @@ def _closed_loop(
             out[k, O_THRUST + i] = thrust[i]
             out[k, O_TILT + i] = tilt[i]
         for i in range(3):
-            out[k, O_U_TC + i] = ref[i]
             out[k, O_Y_TC + i] = v_cmd[i]
             out[k, O_Y_RC + i] = w_cmd[i]
             out[k, O_POS + i] = s[i]
             out[k, O_VEL + i] = s[3 + i]
             out[k, O_OMEGA + i] = s[10 + i]
-            out[k, O_COM + i] = com[i]
-        out[k, O_U_TC + 3], out[k, O_U_TC + 4], out[k, O_U_TC + 5] = mp0, mp1, mp2
-        out[k, O_U_TC + 6], out[k, O_U_TC + 7], out[k, O_U_TC + 8] = mv0, mv1, mv2
-        out[k, O_U_TC + 9], out[k, O_U_TC + 10], out[k, O_U_TC + 11] = me0, me1, me2
         out[k, O_Y_TC + 3], out[k, O_Y_TC + 4], out[k, O_Y_TC + 5] = fw0, fw1, fw2
         out[k, O_Y_TC + 6], out[k, O_Y_TC + 7], out[k, O_Y_TC + 8] = fb[0], fb[1], fb[2]
-        out[k, O_U_RC], out[k, O_U_RC + 1], out[k, O_U_RC + 2], out[k, O_U_RC + 3] = ref[3], me0, me1, me2
-        out[k, O_U_RC + 4], out[k, O_U_RC + 5], out[k, O_U_RC + 6] = g0, g1, g2
         out[k, O_Y_RC + 3], out[k, O_Y_RC + 4], out[k, O_Y_RC + 5] = tq0, tq1, tq2
         for i in range(6):
             out[k, O_WCMD + i] = wcmd[i]
             out[k, O_WAPP + i] = wa[i]
-            out[k, O_HUMAN + i] = hk[i]
         out[k, O_SAT] = sat
         out[k, O_EULER], out[k, O_EULER + 1], out[k, O_EULER + 2] = te0, te1, te2
         out[k, O_EXT], out[k, O_EXT + 1], out[k, O_EXT + 2] = ex0, ex1, ex2
         out[k, O_TENSION] = tension
-        out[k, O_MASS] = mass
         out[k, O_F_IMU], out[k, O_F_IMU + 1], out[k, O_F_IMU + 2] = f0, f1, f2
         out[k, O_GYRO], out[k, O_GYRO + 1], out[k, O_GYRO + 2] = g0, g1, g2
         out[k, O_M_EULER], out[k, O_M_EULER + 1], out[k, O_M_EULER + 2] = me0, me1, me2
@@ -661,6 +655,56 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
     return args, plants
 
 
+class _Signals(Mapping[str, FloatArray]):
+    """:attr:`SimResult.signals` of a compiled run: the stored signals as views of the log buffer, and the
+    :data:`DERIVED` ones assembled (and kept) on first access, in :data:`SIGNALS` order."""
+
+    def __init__(self, stored: dict[str, FloatArray], derive: dict[str, Callable[[], FloatArray]]) -> None:
+        self._values = stored
+        self._derive = derive
+
+    def __getitem__(self, name: str) -> FloatArray:
+        if name not in self._values:
+            if name not in self._derive:
+                raise KeyError(name)
+            self._values[name] = self._derive[name]()
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return (name for name, _ in SIGNALS)
+
+    def __len__(self) -> int:
+        return len(SIGNALS)
+
+
+def _derivations(setup: SimSetup, sig: dict[str, FloatArray], wrench0: FloatArray, plants: list[Plant],
+                 seg_start: NDArray[np.int64]) -> dict[str, Callable[[], FloatArray]]:
+    """How each :data:`DERIVED` signal follows from the stored ones, as ``Controller.step`` packs them."""
+    n = setup.n
+    admittance = setup.controller.admittance
+
+    def applied_before() -> FloatArray:  # the wrench applied at k-1; the first sample sees the initial one
+        return np.vstack([wrench0[None, :], sig["wrench_applied"][:-1]])
+
+    def per_segment(values: FloatArray) -> FloatArray:
+        seg = np.searchsorted(seg_start, np.arange(n), side="right")
+        out: FloatArray = values[seg]
+        return out
+
+    return {
+        "u_tdob": lambda: np.hstack([sig["f_imu"], applied_before()[:, :3]]),
+        "u_rdob": lambda: np.hstack([sig["gyro"], applied_before()[:, 3:]]),
+        "u_admittance": lambda: np.hstack([sig["w_hat"] if admittance else np.zeros((n, 4)),
+                                           sig["meas_euler"][:, 2:3]]),
+        "u_translational": lambda: np.hstack([sig["reference"][:, :3], sig["meas_position"], sig["meas_velocity"],
+                                              sig["meas_euler"]]),
+        "u_rotational": lambda: np.hstack([sig["reference"][:, 3:4], sig["meas_euler"], sig["gyro"]]),
+        "human": lambda: np.array(setup.human, dtype=float),
+        "mass": lambda: per_segment(np.array([[p.mass] for p in plants], dtype=float)),
+        "com": lambda: per_segment(np.array([p.com for p in plants], dtype=float)),
+    }
+
+
 def run_setup(setup: SimSetup) -> SimResult:
     """Run :class:`SimSetup` through the compiled loop; the same :class:`SimResult` as ``replay.sim.run_python``."""
     args, plants = kernel_inputs(setup)
@@ -668,10 +712,11 @@ def run_setup(setup: SimSetup) -> SimResult:
     log = np.empty((n, N_COLUMNS))  # one row per step: the loop writes each step's signals contiguously
     loop: Any = _closed_loop  # a numba dispatcher
     loop(*args, log)
-    # each signal a disjoint (n, width) view of the log
+    # each stored signal a disjoint (n, width) view of the log
     bounds = _offsets()
-    signals = {name: log[:, bounds[i] : bounds[i] + width] for i, (name, width) in enumerate(SIGNALS)}
-    return SimResult(np.arange(n, dtype=float) * setup.dt, signals, plants[-1])
+    stored = {name: log[:, bounds[i] : bounds[i] + width] for i, (name, width) in enumerate(LOGGED)}
+    derive = _derivations(setup, stored, args[8], plants, args[9])
+    return SimResult(np.arange(n, dtype=float) * setup.dt, _Signals(dict(stored), derive), plants[-1])
 
 
 def warm_up() -> None:

@@ -19,7 +19,7 @@ arrays, sensor noise drawn up front), so they agree to rounding, noise included.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -145,10 +145,11 @@ class SimResult:
     ``"tension"`` (N, 1) N; ``"mass"`` (N, 1) kg and ``"com"`` (N, 3) m body FRD (truth, cargo included); actual
     rotor ``"thrust"`` (N, 4) N and ``"tilt"`` (N, 4) rad; measured ``"f_imu"``, ``"gyro"``, ``"meas_euler"``,
     ``"meas_position"``, ``"meas_velocity"``. Row k holds the signals computed at ``t[k]``. The numba engine returns
-    each signal as a Fortran-ordered view (every channel contiguous) of one buffer; the views do not overlap."""
+    the signals it stores as disjoint views of one row-per-step buffer and assembles the blocks' packed inputs,
+    ``human``, ``mass`` and ``com`` on first access (``replay.fastsim.DERIVED``): a read-only mapping either way."""
 
     t: FloatArray
-    signals: dict[str, FloatArray]
+    signals: Mapping[str, FloatArray]
     plant: Plant
 
 
