@@ -18,12 +18,12 @@ install-dev: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 
 review: install
-	$(BIN)/palletrone-logs info
+	$(BIN)/palletrone-review
 
 lint: install-dev
 	$(BIN)/ruff check .
 	$(BIN)/mypy palletrone_logs
-	$(BIN)/mypy replay ident
+	$(BIN)/mypy replay ident dashboards
 
 test: lint
 	$(BIN)/python -m pytest -q tests

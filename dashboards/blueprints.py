@@ -1,0 +1,119 @@
+"""The review's blueprints, built as data: ``Review``, ``Estimators``, ``Identification``, ``Actuators``.
+
+:func:`blueprint` puts the four layouts in one set of tabs, the chosen one active, and that is saved as the
+recording's default blueprint (one blueprint store: it is passed as ``default_blueprint`` to the sink and never also
+sent with ``send_blueprint``). Entity paths are those of :mod:`dashboards.record` under ``root``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .data import CHANNELS
+from .errors import UnknownBlueprintError
+from .record import FLIGHT_TIME, Paths
+
+UNITS = {"fx": "N", "fy": "N", "fz": "N", "tz": "N·m"}
+
+
+CHANNEL_RGB = {"fx": (231, 76, 60), "fy": (39, 174, 96), "fz": (52, 120, 219)}
+
+
+def _lighter(c: tuple[int, int, int]) -> tuple[int, int, int]:
+    r, g, b = c
+    return ((r + 2 * 255) // 3, (g + 2 * 255) // 3, (b + 2 * 255) // 3)
+
+
+def review_layout(p: Paths, replayed_reference: bool = False) -> rrb.Container:
+    """3D scene beside the human force (DOB Eq. 8 in channel colours, truth lighter), the
+    trajectory against its reference (the replayed admittance reference when the log has none), and roll/pitch (held
+    at zero by a fully-actuated vehicle)."""
+    force: dict[Any, Any] = {p("estimators", c, "dob"): rr.SeriesLines(colors=[rgb]) for c, rgb in CHANNEL_RGB.items()}
+    force |= {p("estimators", c, "truth"): rr.SeriesLines(colors=[_lighter(rgb)]) for c, rgb in CHANNEL_RGB.items()}
+    ref = p("estimators", "replayed_reference") if replayed_reference else p("signals", "reference", "position")
+    return rrb.Horizontal(
+        rrb.Spatial3DView(name="3D scene (world NED)", origin=p("world")),
+        rrb.Vertical(
+            rrb.TimeSeriesView(name="Human force at the handle (N, body FRD): DOB (Eq. 8) vs truth",
+                               origin=p("estimators"), contents=list(force), overrides=force),
+            rrb.TimeSeriesView(name="Position vs reference (m, world NED)", origin=p("signals"),
+                               contents=[p("signals", "pose", "position"), ref]),
+            rrb.TimeSeriesView(name="Roll and pitch (deg): held at zero", origin=p("signals", "pose", "roll_pitch")),
+        ),
+        column_shares=[0.5, 0.5],
+        name="Review",
+    )
+
+
+def estimators_layout(p: Paths) -> rrb.Container:
+    """One plot per channel of the human wrench: every estimator beside the truth."""
+    return rrb.Grid(
+        *[rrb.TimeSeriesView(name=f"{c} ({UNITS[c]}, body FRD)", origin=p("estimators", c)) for c in CHANNELS],
+        grid_columns=2,
+        name="Estimators",
+    )
+
+
+def identification_layout(p: Paths) -> rrb.Container:
+    """Mass over time (segments, routes, recursive estimate, per-sample bins, truth), inertia, FRF, summary."""
+    return rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="Mass (kg): segments, routes, recursive estimate, truth", origin=p("ident"),
+                               contents=[p("ident", "mass", "**"), p("signals", "mass_truth", "**")]),
+            rrb.TextDocumentView(name="Inertia and CoM", origin=p("ident", "inertia")),
+            column_shares=[0.65, 0.35],
+        ),
+        rrb.Horizontal(
+            rrb.Spatial2DView(name="Frequency response (Eq. 10, 11)", origin=p("ident", "frf")),
+            rrb.TextDocumentView(name="Summary", origin=p("summary")),
+        ),
+        name="Identification",
+    )
+
+
+def actuators_layout(p: Paths) -> rrb.Container:
+    """Rotor thrusts and servo angles (measured and commanded) with their limits, and saturation."""
+    return rrb.Vertical(
+        rrb.TimeSeriesView(name="Thrust (N)", origin=p("signals", "actuators"),
+                           contents=[p("signals", "actuators", "thrust"),
+                                     p("signals", "actuators", "limits", "thrust")]),
+        rrb.TimeSeriesView(name="Servo angles (rad): measured, commanded", origin=p("signals", "actuators"),
+                           contents=[p("signals", "actuators", "servo"), p("signals", "actuators", "servo_cmd"),
+                                     p("signals", "actuators", "limits", "servo")]),
+        rrb.TimeSeriesView(name="Actuators at a limit (count)", origin=p("signals", "actuators", "saturated")),
+        name="Actuators",
+    )
+
+
+BLUEPRINTS: dict[str, Callable[[Paths], rrb.Container]] = {
+    "Review": review_layout,
+    "Estimators": estimators_layout,
+    "Identification": identification_layout,
+    "Actuators": actuators_layout,
+}
+
+
+def blueprint_name(name: str) -> str:
+    """The canonical spelling of blueprint ``name`` (case-insensitive)."""
+    for k in BLUEPRINTS:
+        if k.lower() == name.strip().lower():
+            return k
+    raise UnknownBlueprintError(f"unknown blueprint {name!r}; choose one of {', '.join(BLUEPRINTS)}")
+
+
+def blueprint(active: str = "Review", root: str = "", *, replayed_reference: bool = False) -> rrb.Blueprint:
+    """All four layouts as tabs, ``active`` shown first; side panels collapsed, the time panel on ``flight_time``.
+    ``replayed_reference``: the Review plots the replayed admittance reference (for a log without ``reference``)."""
+    name = blueprint_name(active)
+    p = Paths(root)
+    layouts = [review_layout(p, replayed_reference)] + [build(p) for k, build in BLUEPRINTS.items() if k != "Review"]
+    return rrb.Blueprint(
+        rrb.Tabs(*layouts, active_tab=list(BLUEPRINTS).index(name)),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=FLIGHT_TIME),
+    )

@@ -1,0 +1,282 @@
+"""What the review shows besides the raw streams: the replayed estimators and the identification results.
+
+Everything here is computed from a :class:`~palletrone_logs.FlightLog` by the layers below (``replay``, ``ident``);
+nothing is logged to Rerun here. A part that cannot be computed on a log (a stream it needs is missing) is left out and
+named in :attr:`ReviewData.missing`, so a review of a partial log still shows what it can.
+
+Estimators are kept as a generic mapping ``name -> EstimatorSeries`` (the human wrench ``fx fy fz tz`` at the handle,
+body FRD), whatever produced them: ``ident.compare.compare_flight`` when that module exists (its ``series`` table has
+``t_ns`` and ``<name>_fx``, ``<name>_fy``, ``<name>_fz``, ``<name>_tz``), else the DOB replay of
+``replay.estimate.estimate`` alone.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import NDArray
+
+from palletrone_logs import FlightLog
+from palletrone_logs.errors import PalletroneError
+from palletrone_logs.quality import quality_report
+from replay.estimate import EstimateResult, estimate
+from replay.params import Params
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+CHANNELS = ("fx", "fy", "fz", "tz")  # the human wrench at the handle: force N (body FRD), yaw torque N·m
+
+
+@dataclass(frozen=True)
+class EstimatorSeries:
+    """One estimator's human-wrench estimate.
+
+    t_ns : ndarray (N,), int64 ns, the log's clock
+    values : ndarray (N, 4), ``fx fy fz`` N and ``tz`` N·m, body FRD (NaN where the estimator has no value)
+    """
+
+    t_ns: IntArray
+    values: FloatArray
+
+
+@dataclass
+class Estimators:
+    """``series``: name -> estimate (``dob`` first); ``truth``: the logged ``human_wrench_truth`` on its own stamps, or
+    ``None``; ``report``: ``compare_flight``'s report when it ran; ``source``: what produced the series."""
+
+    series: dict[str, EstimatorSeries]
+    truth: EstimatorSeries | None
+    report: dict[str, Any] | None
+    source: str
+    notes: list[str] = field(default_factory=list)
+
+
+@dataclass
+class Identification:
+    """``report``: ``ident.cli.identify``'s report; ``rls_t_ns``/``rls_kg``: the recursive mass estimate (N,) on the
+    IMU stamps, kg; ``bins_t_ns``/``bins_kg``: the 50 ms means of the per-sample mass (M,), kg."""
+
+    report: dict[str, Any]
+    rls_t_ns: IntArray
+    rls_kg: FloatArray
+    bins_t_ns: IntArray
+    bins_kg: FloatArray
+
+
+@dataclass
+class ReviewData:
+    """Everything a review logs and summarises, beside the log itself."""
+
+    log: FlightLog
+    params: Params
+    estimate: EstimateResult | None
+    estimators: Estimators | None
+    ident: Identification | None
+    quality_warnings: list[str]
+    missing: list[str]  # one line per part that cannot be shown, naming the stream(s) it needs
+
+
+def series_from_frame(frame: pd.DataFrame) -> dict[str, EstimatorSeries]:
+    """Split a wide table (``t_ns``, ``<name>_fx`` … ``<name>_tz``; ``compare_flight``'s ``series``) into one
+    :class:`EstimatorSeries` per name; a channel missing from the table is NaN; ``truth_*`` columns are skipped (the
+    truth comes from the log's own ``human_wrench_truth``)."""
+    if "t_ns" not in frame.columns:
+        raise ValueError(f"estimator table needs a t_ns column; it has {list(frame.columns)}")
+    t = frame["t_ns"].to_numpy(dtype=np.int64)
+    names = [str(c)[: -len("_fx")] for c in frame.columns if str(c).endswith("_fx")]
+    names = [n for n in names if n != "truth"]  # compare_flight's truth_* columns: the truth is kept apart
+    out: dict[str, EstimatorSeries] = {}
+    for name in names:
+        cols = [frame[f"{name}_{c}"].to_numpy(dtype=float) if f"{name}_{c}" in frame.columns
+                else np.full(len(t), np.nan) for c in CHANNELS]
+        out[name] = EstimatorSeries(t, np.column_stack(cols))
+    return out
+
+
+def dob_series(est: EstimateResult) -> EstimatorSeries:
+    """The DOB replay's Eq. (8) wrench (``human_fx human_fy human_fz human_tz``, body FRD) as an estimator."""
+    tab = est.table
+    return EstimatorSeries(tab["t_ns"].to_numpy(dtype=np.int64),
+                           tab[["human_fx", "human_fy", "human_fz", "human_tz"]].to_numpy(dtype=float))
+
+
+def truth_series(log: FlightLog) -> EstimatorSeries | None:
+    """``human_wrench_truth`` as ``fx fy fz tz`` (tz NaN when the log has no torque channels), or ``None``."""
+    if "human_wrench_truth" not in log or len(log["human_wrench_truth"]) == 0:
+        return None
+    s = log["human_wrench_truth"]
+    tz = s["tz"] if s.has("tz") else np.full(len(s), np.nan)
+    return EstimatorSeries(np.asarray(s.t_ns), np.column_stack([s.columns("fx", "fy", "fz"), tz]))
+
+
+def _compare_flight() -> Any:
+    """``ident.compare.compare_flight`` when that module and function exist, else ``None``."""
+    try:
+        module = importlib.import_module("ident.compare")
+    except ImportError:
+        return None
+    return getattr(module, "compare_flight", None)
+
+
+def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, compare: bool = True,
+                       strict: bool = False) -> Estimators:
+    """The estimators to show: ``compare_flight``'s (when available and ``compare``), else the DOB replay alone."""
+    truth = truth_series(log)
+    dob = {"dob": dob_series(est)}
+    fn = _compare_flight() if compare else None
+    if fn is None:
+        why = ("the comparison was not requested (--no-compare)" if not compare else
+               "the estimator comparison is not available (ident.compare.compare_flight not found)")
+        return Estimators(dob, truth, None, "DOB replay only", [f"{why}: DOB replay only"])
+    try:
+        result = fn(log, params)
+        series = series_from_frame(result.series)
+        report = dict(result.report)
+    except PalletroneError as err:
+        if strict:
+            raise
+        return Estimators(dob, truth, None, "DOB replay only",
+                          [f"estimator comparison failed ({err}): DOB replay only"])
+    first = {"dob": series.pop("dob")} if "dob" in series else dob  # the paper's DOB first
+    series = {**first, **series}
+    return Estimators(series, truth, report, "ident.compare.compare_flight")
+
+
+def compute_identification(log: FlightLog, params: Params) -> Identification:
+    """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify``) and the recursive mass estimate."""
+    from ident.cli import identify
+    from ident.mass import flight_signals, identify_mass
+
+    report = identify(log, params)
+    # ident.cli.identify does not return the MassResult, whose recursive estimate the review plots: run it once more.
+    sig = flight_signals(log, params)
+    mass = identify_mass(log, params, sig)
+    t0 = int(sig.t_ns[0]) if len(sig.t_ns) else 0
+    bins_t = t0 + np.round(np.asarray(mass.bin_t_s) * 1e9).astype(np.int64)
+    return Identification(report, np.asarray(sig.t_ns, dtype=np.int64), np.asarray(mass.rls, dtype=float), bins_t,
+                          np.asarray(mass.per_sample_bins, dtype=float))
+
+
+def _needs_estimate(log: FlightLog) -> str | None:
+    """Why the estimators cannot run on ``log`` (naming the streams), or ``None``."""
+    has_imu = "imu" in log and log["imu"].has("accel_x", "gyro_x") and len(log["imu"]) > 1
+    has_wrench = ("wrench_cmd" in log and len(log["wrench_cmd"]) > 0) or (
+        "actuators" in log and log["actuators"].has("thrust_1", "servo_1") and len(log["actuators"]) > 0)
+    lacks = ([] if has_imu else ["imu (accel and gyro)"]) + ([] if has_wrench else ["wrench_cmd or actuators"])
+    return " and ".join(lacks) if lacks else None
+
+
+def prepare(log: FlightLog, params: Params, *, compare: bool = True, identification: bool = True,
+            strict: bool = False, progress: Any = None) -> ReviewData:
+    """Compute everything the review shows. ``strict``: let errors of the analysis layers propagate (``--debug``)
+    instead of naming the part as missing. ``progress``: a tqdm-like object (``set_postfix_str``, ``update``)."""
+    missing: list[str] = []
+
+    def step(label: str) -> None:
+        if progress is not None:
+            progress.set_postfix_str(label)
+
+    def done() -> None:
+        if progress is not None:
+            progress.update(1)
+
+    step("quality report")
+    q = quality_report(log)
+    qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
+    qwarn += [f"note: {n}" for n in q.notes]
+    done()
+    est: EstimateResult | None = None
+    ests: Estimators | None = None
+    ident: Identification | None = None
+    lacks = _needs_estimate(log)
+    step("estimators")
+    if lacks:
+        missing.append(f"estimators (DOB replay, comparison): the log lacks {lacks}")
+    else:
+        try:
+            est = estimate(log, params)
+            ests = compute_estimators(log, params, est, compare=compare, strict=strict)
+        except PalletroneError as err:
+            if strict:
+                raise
+            missing.append(f"estimators: {err}")
+    done()
+    step("identification")
+    if lacks:
+        missing.append(f"identification (mass, inertia, FRF): the log lacks {lacks}")
+    elif identification:
+        try:
+            ident = compute_identification(log, params)
+        except Exception as err:  # a failure of one analysis must not lose the rest of the review
+            if strict:
+                raise
+            missing.append(f"identification failed: {type(err).__name__}: {err}")
+    done()
+    if "human_wrench_truth" not in log:
+        missing.append("truth beside the estimators: the log has no human_wrench_truth")
+    if "pose" not in log or not log["pose"].has("qw"):
+        missing.append("3D trajectory and attitude: the log has no pose; the vehicle is drawn at the origin")
+    if "actuators" not in log:
+        missing.append("actuators (thrust arrows, servo angles, saturation): the log has no actuators")
+    if "reference" not in log:
+        missing.append("reference trajectory: the log has no reference" +
+                       ("; the replayed admittance reference is shown instead" if est is not None else ""))
+    return ReviewData(log, params, est, ests, ident, qwarn, missing)
+
+
+def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:
+    """One row per estimator: RMSE per channel against the truth (interpolated onto the estimator's stamps; the
+    comparison report's ``rmse_N``/``rmse_Nm`` instead when it ran), or, on a log without truth, the RMS difference
+    from the DOB; lag and µs/sample from the comparison report when it ran."""
+    rows: list[dict[str, Any]] = []
+    ref = ests.truth
+    against = "truth" if ref is not None else "dob"
+    if ref is None:
+        ref = ests.series.get("dob")
+    for name, s in ests.series.items():
+        row: dict[str, Any] = {"name": name, "against": against}
+        errs: dict[str, float | None] = {}
+        for i, ch in enumerate(CHANNELS):
+            if ref is None or (against == "dob" and name == "dob"):
+                errs[ch] = None
+                continue
+            r = _interp(ref.t_ns, ref.values[:, i], s.t_ns)
+            d = s.values[:, i] - r
+            fin = np.isfinite(d)
+            errs[ch] = float(np.sqrt(np.mean(d[fin] ** 2))) if fin.any() else None
+        rep = (ests.report or {}).get("estimators", {}).get(name, {}) if ests.report else {}
+        if against == "truth":  # the comparison's own figures (after its settling time) when it ran
+            reported = {**(rep.get("rmse_N") or {}), **(rep.get("rmse_Nm") or {})}
+            errs.update({ch: _scalar(reported[ch]) for ch in CHANNELS if ch in reported})
+        row["rmse"] = errs
+        row["lag_s"] = _scalar(rep.get("lag_s"))
+        row["us_per_sample"] = _scalar(rep.get("us_per_sample"))
+        rows.append(row)
+    return rows
+
+
+def _scalar(v: Any) -> float | None:
+    """A number from a report value: itself, or the largest magnitude of a per-channel mapping."""
+    if isinstance(v, Mapping):
+        vals = [float(x) for x in v.values() if isinstance(x, int | float) and np.isfinite(x)]
+        return max(vals, key=abs) if vals else None
+    if isinstance(v, int | float) and np.isfinite(v):
+        return float(v)
+    return None
+
+
+def _interp(t_src: IntArray, y: FloatArray, t: IntArray) -> FloatArray:
+    """Linear interpolation of ``y`` (M,) stamped ``t_src`` (M,) ns onto ``t`` (N,) ns; NaN outside ``t_src``."""
+    if len(t_src) == 0:
+        return np.full(len(t), np.nan)
+    base = int(t_src[0])
+    ts = (t_src - base).astype(float)
+    tt = (t - base).astype(float)
+    out = np.interp(tt, ts, y)
+    out[(tt < ts[0]) | (tt > ts[-1])] = np.nan
+    return np.asarray(out, dtype=float)

@@ -1,0 +1,350 @@
+"""Logging a review to a Rerun recording: whole columns with ``send_columns``, never row by row.
+
+Timelines: ``flight_time`` (a duration: ns since the first sample of any stream of the log) and ``log_time`` (the
+log's own clock as a wall-clock timestamp, ns since the Unix epoch). Every time-varying entity is on both.
+Static data (names, colours, the vehicle's geometry, documents, images) is logged once, static.
+
+Entity tree (``ROOT`` is ``/`` or, from the Rerun importer, ``/<--entity-path-prefix>``)::
+
+    summary                              TextDocument: the terminal summary (streams, masses, estimators, warnings)
+    signals/<stream>/<group>             Scalars: every canonical stream at its own rate, one entity per channel group
+      imu/accel  imu/gyro                  m/s² (specific force), rad/s; body FRD
+      pose/position                        m, world NED
+      pose/quaternion                      qw qx qy qz, body → world
+      pose/roll_pitch  pose/yaw            deg, Z-Y-X Euler angles from the quaternion (derived)
+      velocity/velocity                    m/s, world NED
+      actuators/thrust  actuators/servo    N, rad (measured); actuators/servo_cmd rad; actuators/pwm µs
+      actuators/saturated                  number of actuators at a limit (derived: thrust or servo limit)
+      actuators/limits/thrust  .../servo   the profile's limits (two samples each, flight start and end)
+      wrench_cmd/force  wrench_cmd/torque  N, N·m, body FRD (also wrench_cmd_raw/…)
+      onboard_estimate/dob_force  …/dob_torque  …/human   N, N·m, body FRD
+      reference/position  reference/yaw    m world NED, rad
+      human_wrench_truth/force  …/torque   N at the handle, N·m about the CoM, body FRD
+      mass_truth/mass  battery/voltage     kg, V
+    estimators/<fx|fy|fz|tz>/<name>      Scalars: each estimator's human wrench (N, N·m, body FRD); …/truth if logged
+    estimators/replayed_reference        Scalars: the admittance reference replayed from the DOB (m, world NED)
+    ident/mass/segments                  Scalars: identified mass per segment (a step: each segment's start and end)
+    ident/mass/<route>                   Scalars: the same per route (force_balance, dob_bias, vertical_ls)
+    ident/mass/recursive                 Scalars: recursive least-squares mass (forgetting, IMU stamps), kg
+    ident/mass/per_sample                Scalars: 50 ms means of the per-sample mass, kg
+    ident/inertia                        TextDocument: diag(J) per segment with its identifiability
+    ident/frf                            EncodedImage: Bode plot, empirical H1 beside A_h (Eq. 10) and Ā_h (Eq. 11)
+    world                                ViewCoordinates NED (static)
+      world/axes                           Arrows3D: N, E, D unit axes (static)
+      world/trajectory/actual              LineStrips3D: the pose's path (static)
+      world/trajectory/reference           LineStrips3D: the reference path (static)
+      world/vehicle                        Transform3D: the pose (body FRD → world NED)
+        body  arms  handle                   Boxes3D / LineStrips3D, static; the handle at ᴮp_h
+        cargo                                Boxes3D while cargo is on board (from mass_truth, else the mass segments)
+        human_force/truth  …/estimate        Arrows3D at the handle: the human force (truth, DOB Eq. 8)
+        rotor_<i>                            Transform3D: rotor i at its arm, tilted by its servo angle
+          disc  thrust                         Ellipsoids3D (static), Arrows3D (the thrust; red when saturated)
+
+The 3D scene's time-varying parts are thinned to at most :data:`SCENE_RATE_HZ`; every signal keeps its full rate.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import rerun as rr
+from numpy.typing import NDArray
+
+from palletrone_logs import FlightLog
+from palletrone_logs.model import Stream
+from replay.rotations import euler_from_matrix, matrix_from_quat
+
+from .data import CHANNELS, EstimatorSeries, ReviewData
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+FLIGHT_TIME = "flight_time"
+LOG_TIME = "log_time"
+SCENE_RATE_HZ = 50.0
+
+# entity name of each channel group of each canonical stream, in the schema's group order
+GROUP_NAMES: dict[str, tuple[str, ...]] = {
+    "imu": ("accel", "gyro"),
+    "pose": ("position", "quaternion"),
+    "velocity": ("velocity",),
+    "actuators": ("thrust", "servo", "servo_cmd", "pwm"),
+    "wrench_cmd": ("force", "torque"),
+    "wrench_cmd_raw": ("force", "torque"),
+    "onboard_estimate": ("dob_force", "dob_torque", "human"),
+    "reference": ("position", "yaw"),
+    "human_wrench_truth": ("force", "torque"),
+    "mass_truth": ("mass",),
+    "battery": ("voltage",),
+}
+PALETTE = [(231, 76, 60), (39, 174, 96), (52, 120, 219), (243, 156, 18), (155, 89, 182), (26, 188, 156),
+           (127, 140, 141), (211, 84, 0)]
+ESTIMATOR_COLORS = {"truth": (240, 240, 240), "dob": (231, 76, 60), "kf": (52, 120, 219), "ukf": (39, 174, 96),
+                    "momentum": (243, 156, 18)}
+
+
+@dataclass(frozen=True)
+class Clock:
+    """The two timelines of a review. ``t0_ns``: the log's first sample (``flight_time`` zero), ns."""
+
+    t0_ns: int
+
+    def indexes(self, t_ns: IntArray) -> list[rr.TimeColumn]:
+        """``flight_time`` (duration) and ``log_time`` (timestamp) columns for stamps ``t_ns`` (N,) int64 ns."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        return [rr.TimeColumn(FLIGHT_TIME, duration=(t - self.t0_ns).astype("timedelta64[ns]")),
+                rr.TimeColumn(LOG_TIME, timestamp=t.astype("datetime64[ns]"))]
+
+
+@dataclass(frozen=True)
+class Paths:
+    """Entity paths under ``root`` (``""`` for ``/``; ``"/flight"`` puts everything under ``/flight``)."""
+
+    root: str = ""
+
+    def __call__(self, *parts: str) -> str:
+        return "/".join([self.root.rstrip("/"), *parts]) if parts else (self.root or "/")
+
+
+def normalise_root(prefix: str | None) -> str:
+    """``--entity-path-prefix`` → a root such as ``/flight`` (``""`` for none)."""
+    p = (prefix or "").strip().strip("/")
+    return f"/{p}" if p else ""
+
+
+def colors(n: int) -> list[tuple[int, int, int]]:
+    return [PALETTE[i % len(PALETTE)] for i in range(n)]
+
+
+def scalars(rec: rr.RecordingStream, clock: Clock, path: str, t_ns: IntArray, values: FloatArray,
+            names: Sequence[str], cols: Sequence[tuple[int, int, int]] | None = None) -> int:
+    """Send ``values`` (N, k) (or (N,)) stamped ``t_ns`` (N,) ns as one Scalars column; names and colours static.
+    Returns the number of samples sent."""
+    v = np.asarray(values, dtype=np.float64)
+    if v.ndim == 1:
+        v = v[:, None]
+    if len(t_ns) == 0:
+        return 0
+    rec.log(path, rr.SeriesLines(names=list(names), colors=list(cols or colors(v.shape[1]))), static=True)
+    rec.send_columns(path, indexes=clock.indexes(t_ns), columns=rr.Scalars.columns(scalars=v))
+    return len(t_ns)
+
+
+def euler_deg(q_wxyz: FloatArray) -> FloatArray:
+    """Roll, pitch, yaw (N, 3) deg (Z-Y-X) from quaternions (N, 4) ``qw qx qy qz`` body → world."""
+    q = np.asarray(q_wxyz, dtype=float)
+    n = np.linalg.norm(q, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        q = q / n
+    return np.asarray(np.degrees(euler_from_matrix(matrix_from_quat(q))), dtype=float)
+
+
+def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, params: Any) -> list[str]:
+    """Every channel group of stream ``s`` under ``signals/<stream>/<group>``; returns the entity paths written."""
+    from palletrone_logs.schema import STREAMS
+
+    spec = STREAMS[s.name]
+    out: list[str] = []
+    t = np.asarray(s.t_ns)
+    for group, gname in zip(spec.groups, GROUP_NAMES[s.name], strict=True):
+        if group[0] not in s.channels:
+            continue
+        path = paths("signals", s.name, gname)
+        names = [f"ref {c}" if s.name == "reference" else c for c in group]
+        scalars(rec, clock, path, t, s.columns(*group), names)
+        out.append(path)
+    if s.name == "pose" and s.has("qw"):
+        e = euler_deg(s.columns("qw", "qx", "qy", "qz"))
+        scalars(rec, clock, paths("signals", "pose", "roll_pitch"), t, e[:, :2], ["roll", "pitch"])
+        scalars(rec, clock, paths("signals", "pose", "yaw"), t, e[:, 2], ["yaw"])
+        out += [paths("signals", "pose", "roll_pitch"), paths("signals", "pose", "yaw")]
+    if s.name == "actuators" and s.has("thrust_1", "servo_1") and len(s):
+        rot = params.vehicle.rotors
+        thrust = s.columns(*(f"thrust_{i}" for i in range(1, 5)))
+        servo = s.columns(*(f"servo_{i}" for i in range(1, 5)))
+        sat = saturation(thrust, servo, rot)
+        scalars(rec, clock, paths("signals", "actuators", "saturated"), t, sat.sum(axis=1).astype(float),
+                ["actuators at a limit"], [(231, 76, 60)])
+        ends = np.array([t[0], t[-1]], dtype=np.int64)
+        scalars(rec, clock, paths("signals", "actuators", "limits", "thrust"), ends,
+                np.array([[rot.thrust_min, rot.thrust_max]] * 2), ["thrust min", "thrust max"], [(127, 140, 141)] * 2)
+        scalars(rec, clock, paths("signals", "actuators", "limits", "servo"), ends,
+                np.array([[-rot.servo_limit, rot.servo_limit]] * 2), ["servo -limit", "servo +limit"],
+                [(127, 140, 141)] * 2)
+        out += [paths("signals", "actuators", "saturated")]
+    return out
+
+
+def saturation(thrust: FloatArray, servo: FloatArray, rot: Any, tol: float = 1e-3) -> NDArray[np.bool_]:
+    """(N, 8) bool: thrust (N, 4) N at or beyond its limits, servo angle (N, 4) rad at or beyond ±servo_limit."""
+    span = max(rot.thrust_max - rot.thrust_min, 1e-9)
+    ts = (thrust >= rot.thrust_max - tol * span) | (thrust <= rot.thrust_min + tol * span)
+    ss = np.abs(servo) >= rot.servo_limit * (1 - tol)
+    return np.asarray(np.hstack([ts, ss]), dtype=bool)
+
+
+def log_estimators(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
+    """``estimators/<channel>/<name>`` for every estimator and the truth; returns samples per entity."""
+    counts: dict[str, int] = {}
+    ests = data.estimators
+    if ests is None:
+        return counts
+    items: list[tuple[str, EstimatorSeries]] = list(ests.series.items())
+    if ests.truth is not None:
+        items.append(("truth", ests.truth))
+    for k, (name, s) in enumerate(items):
+        col = ESTIMATOR_COLORS.get(name, PALETTE[(k + 3) % len(PALETTE)])
+        for i, ch in enumerate(CHANNELS):
+            v = s.values[:, i]
+            if not np.isfinite(v).any():
+                continue
+            path = paths("estimators", ch, name)
+            counts[path] = scalars(rec, clock, path, s.t_ns, v, [f"{name} {ch}"], [col])
+    if data.estimate is not None:
+        tab = data.estimate.table
+        path = paths("estimators", "replayed_reference")
+        counts[path] = scalars(rec, clock, path, tab["t_ns"].to_numpy(dtype=np.int64),
+                               tab[["ref_x", "ref_y", "ref_z"]].to_numpy(dtype=float),
+                               ["replayed ref x", "replayed ref y", "replayed ref z"])
+    return counts
+
+
+def _steps(t0_ns: int, segs: list[dict[str, Any]], key: str = "mass_kg") -> tuple[IntArray, FloatArray]:
+    """A step series (2 samples per segment: its start and end) from segments with ``t_start_s``/``t_end_s``."""
+    t, v = [], []
+    for s in segs:
+        val = s.get(key)
+        val = float("nan") if val is None else float(val)
+        t += [t0_ns + round(float(s["t_start_s"]) * 1e9), t0_ns + round(float(s["t_end_s"]) * 1e9)]
+        v += [val, val]
+    return np.asarray(t, dtype=np.int64), np.asarray(v, dtype=float)
+
+
+def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
+    """``ident/…``: mass segments and routes (steps), the recursive estimate, 50 ms bins, inertia, FRF plot."""
+    counts: dict[str, int] = {}
+    idn = data.ident
+    if idn is None:
+        return counts
+    rep = idn.report
+    t0 = int(idn.rls_t_ns[0]) if len(idn.rls_t_ns) else clock.t0_ns  # report times are s from the first IMU sample
+    t, v = _steps(t0, rep.get("mass_segments", []))
+    counts[paths("ident", "mass", "segments")] = scalars(rec, clock, paths("ident", "mass", "segments"), t, v,
+                                                         ["identified mass"], [(240, 240, 240)])
+    for k, (route, segs) in enumerate(rep.get("mass_methods", {}).items()):
+        t, v = _steps(t0, segs)
+        counts[paths("ident", "mass", route)] = scalars(rec, clock, paths("ident", "mass", route), t, v,
+                                                        [route], [PALETTE[(k + 2) % len(PALETTE)]])
+    counts[paths("ident", "mass", "recursive")] = scalars(rec, clock, paths("ident", "mass", "recursive"),
+                                                          idn.rls_t_ns, idn.rls_kg, ["recursive (RLS)"],
+                                                          [(231, 76, 60)])
+    counts[paths("ident", "mass", "per_sample")] = scalars(rec, clock, paths("ident", "mass", "per_sample"),
+                                                           idn.bins_t_ns, idn.bins_kg, ["per-sample (50 ms bins)"],
+                                                           [(127, 140, 141)])
+    rec.log(paths("ident", "inertia"), rr.TextDocument(inertia_markdown(rep), media_type="text/markdown"),
+            static=True)
+    png = frf_png(rep.get("frf"))
+    if png is not None:
+        rec.log(paths("ident", "frf"), rr.EncodedImage(contents=png, media_type="image/png"), static=True)
+    return counts
+
+
+def inertia_markdown(rep: dict[str, Any]) -> str:
+    lines = ["## Inertia diag(J), kg·m²", "", "| segment | J_xx | J_yy | J_zz | torque from |", "|---|---|---|---|---|"]
+    for i, inr in enumerate(rep.get("inertia_by_segment", [])):
+        cells = []
+        for j, sd, ok in zip(inr["J_diag"], inr["J_std"], inr["identifiable"], strict=True):
+            cells.append("not identifiable" if not ok or j is None or not np.isfinite(j)
+                         else f"{j:.3f} ± {sd:.3f}" if sd is not None and np.isfinite(sd) else f"{j:.3f}")
+        lines.append(f"| {i} | {' | '.join(cells)} | {inr.get('torque_source', '')} |")
+    arm = rep.get("handle_arm_m")
+    arm_text = "-" if arm is None else f"{arm:.3f} m"
+    lines += ["", f"Handle arm x_h − x_c: {arm_text} ({rep.get('handle_arm_source', '')})"]
+    for i, com in enumerate(rep.get("com_offset_by_segment", [])):
+        if com:
+            lines.append(f"CoM offset (x, y), segment {i}: ({com[0]:.4f}, {com[1]:.4f}) m")
+    return "\n".join(lines)
+
+
+def frf_png(frf: dict[str, Any] | None) -> bytes | None:
+    """A Bode plot (PNG bytes) of the FRF report: empirical H1 with its coherence beside the model A_h (Eq. 10, the
+    identified mass) and the nominal Ā_h (Eq. 11); ``None`` without an FRF."""
+    if not frf or not frf.get("freq_hz"):
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    f = np.asarray(frf["freq_hz"], dtype=float)
+    keep = f > 0
+    fig, (ax_m, ax_p, ax_c) = plt.subplots(3, 1, figsize=(8, 7), sharex=True, height_ratios=[3, 2, 1])
+    for key, label, style in (("H1", "empirical H1", "o-"), ("model", "model A_h, Eq. (10)", "-"),
+                              ("nominal", "nominal Ā_h, Eq. (11)", "--")):
+        curve = frf.get(key)
+        if not curve:
+            continue
+        mag = np.asarray([np.nan if x is None else x for x in curve["mag_db"]], dtype=float)
+        ph = np.asarray([np.nan if x is None else x for x in curve["phase_deg"]], dtype=float)
+        ax_m.semilogx(f[keep], mag[keep], style, label=label, ms=3)
+        ax_p.semilogx(f[keep], ph[keep], style, ms=3)
+    coh = np.asarray([np.nan if x is None else x for x in frf.get("coherence", [])], dtype=float)
+    if len(coh) == len(f):
+        ax_c.semilogx(f[keep], coh[keep], "k.-", ms=3)
+        ax_c.axhline(0.8, color="grey", lw=0.8)
+    ax_m.set_ylabel("|A| dB")
+    ax_p.set_ylabel("phase deg")
+    ax_c.set_ylabel("coherence")
+    ax_c.set_xlabel("frequency Hz")
+    ax_m.set_title(f"human force → {frf.get('output', 'acceleration')} along body {frf.get('axis', 'x')} "
+                   f"(input: {frf.get('input', '')})")
+    ax_m.legend(loc="best", fontsize=8)
+    for ax in (ax_m, ax_p, ax_c):
+        ax.grid(True, which="both", alpha=0.3)
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.94, bottom=0.08, hspace=0.12)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", summary: str = "",
+               progress: Any = None) -> dict[str, int]:
+    """Log a whole review into ``rec``: signals, estimators, identification, the 3D scene and ``summary``.
+    Returns the number of samples sent per time-series entity (the scene's entities included)."""
+    from .scene import log_scene
+
+    log: FlightLog = data.log
+    t0 = log.t_start_ns or 0
+    clock = Clock(t0)
+    paths = Paths(root)
+    counts: dict[str, int] = {}
+
+    def tick(label: str) -> None:
+        if progress is not None:
+            progress.set_postfix_str(label)
+
+    if summary:
+        rec.log(paths("summary"), rr.TextDocument(summary, media_type="text/markdown"), static=True)
+    for name, s in log.items():
+        tick(f"logging {name}")
+        if len(s) == 0:
+            continue
+        for p in log_stream(rec, clock, paths, s, data.params):
+            counts[p] = len(s)
+    if progress is not None:
+        progress.update(1)
+    tick("logging estimators")
+    counts.update(log_estimators(rec, clock, paths, data))
+    tick("logging identification")
+    counts.update(log_identification(rec, clock, paths, data))
+    if progress is not None:
+        progress.update(1)
+    tick("logging 3D scene")
+    counts.update(log_scene(rec, clock, paths, data))
+    if progress is not None:
+        progress.update(1)
+    return counts
