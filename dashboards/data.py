@@ -148,14 +148,10 @@ def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, c
 
 
 def compute_identification(log: FlightLog, params: Params) -> Identification:
-    """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify``) and the recursive mass estimate."""
-    from ident.cli import identify
-    from ident.mass import flight_signals, identify_mass
+    """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify_details``) and the recursive mass estimate."""
+    from ident.cli import identify_details
 
-    report = identify(log, params)
-    # ident.cli.identify does not return the MassResult, whose recursive estimate the review plots: run it once more.
-    sig = flight_signals(log, params)
-    mass = identify_mass(log, params, sig)
+    report, sig, mass = identify_details(log, params)
     t0 = int(sig.t_ns[0]) if len(sig.t_ns) else 0
     bins_t = t0 + np.round(np.asarray(mass.bin_t_s) * 1e9).astype(np.int64)
     return Identification(report, np.asarray(sig.t_ns, dtype=np.int64), np.asarray(mass.rls, dtype=float), bins_t,

@@ -28,6 +28,12 @@ PROG = "palletrone-ident"
 
 def identify(log: Any, params: Any) -> dict[str, Any]:
     """The ``--json`` report of a loaded flight (see the README for the keys)."""
+    return identify_details(log, params)[0]
+
+
+def identify_details(log: Any, params: Any) -> tuple[dict[str, Any], Any, Any]:
+    """:func:`identify`'s report, and the ``FlightSignals`` and ``MassResult`` (recursive estimate, per-sample bins)
+    it was computed from, for callers that show more than the report (the review)."""
     from .inertia import identify_inertia
     from .mass import flight_signals, identify_mass
 
@@ -60,7 +66,7 @@ def identify(log: Any, params: Any) -> dict[str, Any]:
         if not e["identifiable"] and "did not act" not in e["reason"]:
             warnings.append(f"rendered admittance ({ch}) not identifiable: {e['reason']}")
     out["warnings"] = warnings
-    return out
+    return out, sig, mass
 
 
 def _jsonable(obj: Any) -> Any:
