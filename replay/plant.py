@@ -21,8 +21,8 @@ NED) at ``pose_rate_hz`` with ``pose_latency_s`` latency.
 
 Noise has a fixed layout, :data:`NOISE_LAYOUT`: 15 values per sample (accel, gyro, attitude, position, velocity,
 3 each), standard normals scaled by :attr:`Plant.noise_std`. :meth:`Plant.draw_noise` draws a whole run at once,
-``rng.standard_normal((n, 15), dtype=float32) * noise_std``, so any implementation given that array uses the same
-noise; the layout does not depend on which standard deviations are zero.
+the IMU's every sample and the pose's once per pose frame (:meth:`Plant.draw_noise`), so any implementation given that
+array uses the same noise; the layout does not depend on which standard deviations are zero.
 """
 
 from __future__ import annotations
@@ -281,10 +281,18 @@ class Plant:
         return np.repeat(np.asarray(stds, dtype=float), 3)
 
     def draw_noise(self, rng: np.random.Generator, n: int) -> FloatArray:
-        """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units."""
-        # standard normals drawn in single precision (twice as fast; 7 digits are plenty for sensor noise), scaled
-        # in double
-        out: FloatArray = rng.standard_normal((n, 3 * len(NOISE_LAYOUT)), dtype=np.float32) * self.noise_std
+        """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units.
+
+        The IMU's (accel, gyro, attitude) is new every sample; the pose's (position, velocity) is new with every pose
+        sample (each ``pose_every``-th control sample, when the next motion-capture frame arrives) and held in
+        between, as the frame it belongs to is. Standard normals are drawn in single precision (twice as fast; seven
+        digits are plenty for sensor noise) and scaled in double: first the IMU block (n, 9), then the pose block
+        (ceil(n / pose_every), 6)."""
+        std = self.noise_std
+        out = np.empty((n, 3 * len(NOISE_LAYOUT)))
+        out[:, :9] = rng.standard_normal((n, 9), dtype=np.float32) * std[:9]
+        frames = rng.standard_normal((-(-n // self.pose_every), 6), dtype=np.float32) * std[9:]
+        out[:, 9:] = np.repeat(frames, self.pose_every, axis=0)[:n]
         return out
 
     def measure(

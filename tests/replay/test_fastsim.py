@@ -118,11 +118,16 @@ def test_saturation_and_pid_limits(paper: Params) -> None:
 def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
     setup = prepare(paper, 0.05, seed=11)
     plant = setup.plant
-    # single-precision standard normals scaled in double (Plant.draw_noise)
+    # single-precision standard normals scaled in double (Plant.draw_noise): the IMU's every sample, then the pose's
+    # once per pose frame (every 5th sample at 1 kHz / 200 Hz), held
     rng = np.random.default_rng(11)
-    expected = rng.standard_normal((50, 3 * len(NOISE_LAYOUT)), dtype=np.float32) * plant.noise_std
-    assert expected.dtype == np.float64
-    np.testing.assert_array_equal(setup.noise, expected)
+    assert plant.pose_every == 5 and 3 * len(NOISE_LAYOUT) == 15
+    imu = rng.standard_normal((50, 9), dtype=np.float32) * plant.noise_std[:9]
+    frames = rng.standard_normal((10, 6), dtype=np.float32) * plant.noise_std[9:]
+    assert imu.dtype == np.float64
+    np.testing.assert_array_equal(setup.noise[:, :9], imu)
+    np.testing.assert_array_equal(setup.noise[:, 9:], np.repeat(frames, 5, axis=0))
+    assert np.all(setup.noise[1:5, 9:] == setup.noise[0, 9:]) and np.all(setup.noise[5, 9:] != setup.noise[4, 9:])
     sen = paper.sensors
     stds = [sen.accel_noise_std, sen.gyro_noise_std, sen.attitude_noise_std, sen.position_noise_std]
     assert plant.noise_std.tolist() == [x for x in [*stds, sen.velocity_noise_std] for _ in range(3)]
@@ -134,7 +139,8 @@ def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
         np.testing.assert_allclose(res.signals["meas_euler"] - res.signals["euler"], setup.noise[:, 6:9], atol=1e-15)
     # Plant.measure: a given row, or one row drawn from rng (same stream), or none
     st = plant.hover_state()
-    m1 = plant.measure(st, np.zeros(6), noise=expected[0])
+    m1 = plant.measure(st, np.zeros(6), noise=plant.draw_noise(np.random.default_rng(11), 1)[0])
+    np.testing.assert_allclose(m1.f_imu - plant.measure(st, np.zeros(6)).f_imu, setup.noise[0, :3], atol=1e-14)
     m2 = plant.measure(st, np.zeros(6), np.random.default_rng(11))
     np.testing.assert_array_equal(m1.f_imu, m2.f_imu)
     np.testing.assert_array_equal(m1.velocity, m2.velocity)
