@@ -8,7 +8,8 @@ the RMS difference from the DOB instead. A last column lists the flagged disturb
 handle moment). ``-`` = not applicable (no truth, no cargo, no loading, or the estimator could not run: its reason
 is listed under the table).
 
-    .venv/bin/python scripts/compare_table.py [-o table.md] [--estimators dob,kf,...] [--flights a.mcap,b.bag]
+    .venv/bin/python scripts/compare_table.py [-o table.md | --readme README.md] [--estimators dob,kf,...]
+        [--flights a.mcap,b.bag]
 """
 
 from __future__ import annotations
@@ -80,11 +81,19 @@ def table(flights: list[str], estimators: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-o", "--output", type=Path, help="write the table here (default: stdout)")
+    ap.add_argument("--readme", type=Path, help="replace the table between the compare-table markers of this file")
     ap.add_argument("--estimators", default=",".join(DEFAULT), help=f"from {', '.join(ESTIMATORS)}")
     ap.add_argument("--flights", default=",".join(FLIGHTS), help="sample flights (names in sample_logs/)")
     args = ap.parse_args(argv)
     text = table([s for s in args.flights.split(",") if s], [s for s in args.estimators.split(",") if s])
-    if args.output:
+    if args.readme:
+        doc = args.readme.read_text(encoding="utf-8")
+        start, end = "<!-- compare-table:start -->", "<!-- compare-table:end -->"
+        if start not in doc or end not in doc:
+            raise SystemExit(f"{args.readme}: no {start} ... {end} markers")
+        head, rest = doc.split(start, 1)
+        args.readme.write_text(f"{head}{start}\n{text}{end}{rest.split(end, 1)[1]}", encoding="utf-8")
+    elif args.output:
         args.output.write_text(text, encoding="utf-8")
     else:
         sys.stdout.write(text)
