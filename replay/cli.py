@@ -7,6 +7,7 @@ Commands::
     palletrone-replay estimate LOG [--topics F] [--set K=V ...] [-o OUT.parquet | --json]
     palletrone-replay whatif LOG --set K=V ... [-o OUT] [--json]
     palletrone-replay analyze [--set K=V ...] [--json] [--plots DIR]
+    palletrone-replay regress PATH... [--baselines DIR] [--update] [--junit OUT.xml]   (from ident, see _plugin)
 
 Every command takes ``--profile NAME|FILE`` (default ``paper``) and ``--set key=value`` overrides.
 """
@@ -221,8 +222,30 @@ def handle(args: argparse.Namespace) -> int:
     return HANDLERS[args.command](args)
 
 
+PLUGIN_GROUP = "palletrone.replay_commands"
+"""Entry-point group of sub-commands that need a higher layer: ``regress`` replays, identifies and compares, so it
+lives in ``ident`` (``ident.regress:main``) and is found here by name — this layer never imports ``ident``."""
+
+
+def _plugin(name: str) -> Any:
+    from importlib.metadata import entry_points
+
+    for ep in entry_points(group=PLUGIN_GROUP):
+        if ep.name == name:
+            return ep.load()
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    return clikit.run(PROG, build_parser(), handle, argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "regress":
+        fn = _plugin("regress")
+        if fn is None:
+            print(f"{PROG}: error: 'regress' is provided by the ident package (entry point {PLUGIN_GROUP}:regress), "
+                  "which is not installed", file=sys.stderr)
+            return clikit.EXIT_INPUT
+        return int(fn(args[1:]))
+    return clikit.run(PROG, build_parser(), handle, args)
 
 
 if __name__ == "__main__":
