@@ -5,7 +5,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: review test install install-dev lint bench clean
+.PHONY: review test install install-dev lint bench baselines clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,9 @@ test: lint
 bench: install-dev
 	$(BIN)/python benchmarks/bench_load.py --markdown benchmarks/out/load.md
 	$(BIN)/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
+
+baselines: install-dev
+	$(BIN)/palletrone-replay regress sample_logs --baselines tests/baselines --update
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache
