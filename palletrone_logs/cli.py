@@ -87,6 +87,8 @@ def format_validate(rep: QualityReport) -> str:
         lines.append(f"  warning: {w}")
     for n in rep.notes:
         lines.append(f"  note: {n}")
+    if rep.absent and rep.streams:
+        lines.append(f"  absent streams: {', '.join(rep.absent)}")
     lines.append("  OK" if rep.ok else "  issues found (see warnings)")
     return "\n".join(lines)
 

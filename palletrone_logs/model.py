@@ -18,6 +18,7 @@ from .errors import SchemaError
 from .schema import STREAMS, check_channels
 
 TimeSource = Literal["header", "log", "column"]
+MAX_FRAME_CELLS = 1 << 27  # to_frame refuses grids larger than this many values (1 GiB of float64)
 
 
 @dataclass(frozen=True)
@@ -173,7 +174,8 @@ class FlightLog(Mapping[str, Stream]):
             merged[s.name] = s
         return FlightLog(merged, metadata or self.metadata)
 
-    def to_frame(self, rate_hz: float, streams: list[str] | None = None) -> pd.DataFrame:
+    def to_frame(self, rate_hz: float, streams: list[str] | None = None, *,
+                 max_cells: int = MAX_FRAME_CELLS) -> pd.DataFrame:
         """One time-aligned table resampled onto a uniform grid.
 
         The grid runs at ``rate_hz`` from the earliest to the latest sample of the chosen streams; its ``t_ns``
@@ -182,9 +184,13 @@ class FlightLog(Mapping[str, Stream]):
         at or before the grid time), or ``nlerp`` for ``pose`` (position linear, quaternion normalised linear
         interpolation on the shorter arc). Outside a stream's own time span its columns are NaN (no extrapolation).
         Samples with non-increasing stamps are dropped before resampling.
+
+        A grid of more than ``max_cells`` values (rows × columns; default 2**27, 1 GiB of float64) raises
+        :class:`SchemaError` instead of exhausting memory: a span that long usually means a clock jump (see the
+        quality report); choose a lower rate, fewer streams, or a larger ``max_cells``.
         """
         if rate_hz <= 0 or not np.isfinite(rate_hz):
-            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+            raise SchemaError(f"rate_hz must be positive, got {rate_hz}")
         names = list(self._streams) if streams is None else streams
         chosen = [self[n] for n in names]
         nonempty = [s for s in chosen if len(s)]
@@ -194,6 +200,12 @@ class FlightLog(Mapping[str, Stream]):
         t0 = min(int(s.t_ns.min()) for s in nonempty)
         t1 = max(int(s.t_ns.max()) for s in nonempty)
         step = max(1, round(1e9 / rate_hz))
+        rows = (t1 - t0) // step + 1
+        ncols = sum(len(s.channels) for s in chosen) + 1
+        if rows * ncols > max_cells:
+            raise SchemaError(f"to_frame: the streams span {(t1 - t0) * 1e-9:.6g} s; at {rate_hz:g} Hz the grid would "
+                              f"hold {rows} rows × {ncols} columns, over the limit of {max_cells} values (a clock "
+                              f"jump? see the quality report); choose a lower rate or fewer streams")
         grid = np.arange(t0, t1 + 1, step, dtype=np.int64)
         out["t_ns"] = grid
         for s in chosen:

@@ -8,6 +8,8 @@ Definitions (per stream, on the stamps in file order):
 * ``clock_jumps``: differences of more than 1 s forward or any backward step of more than 10 × the median — the
   signature of a clock reset or a stamp source change rather than lost samples.
 * ``nan`` / ``inf``: counts over all channels.
+* ``absent``: the canonical streams the log does not have (a note, not a warning: a partial log is valid, and the
+  commands that need a stream refuse with an error naming it).
 * Sanity: ``imu`` while still (gyro norm < 0.05 rad/s) must show a specific force magnitude ≈ g (within 15 %) and
   point up, i.e. ``accel_z < 0`` in body FRD (a positive value means an FLU body or a sign error; a magnitude ≈ 1
   means g units); ``pose`` quaternions must have unit norm (within 1e-3).
@@ -21,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from .model import FlightLog, Stream
+from .schema import STREAMS
 
 G = 9.80665
 
@@ -49,6 +52,7 @@ class QualityReport:
     streams: dict[str, StreamQuality]
     warnings: list[str]
     notes: list[str]
+    absent: list[str] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -130,5 +134,6 @@ def quality_report(log: FlightLog) -> QualityReport:
     warnings: list[str] = []
     if log.message_count == 0:
         warnings.append("no messages")
+    absent = [name for name in STREAMS if name not in log]
     return QualityReport(log.metadata.source_file, log.metadata.format, log.metadata.profile, streams, warnings,
-                         list(log.metadata.notes))
+                         list(log.metadata.notes), absent)

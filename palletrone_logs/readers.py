@@ -18,6 +18,9 @@ format             recognised by                                          reader
 
 from __future__ import annotations
 
+import sqlite3
+import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -248,6 +251,7 @@ def load(path: str | Path, topics: str | Path | TopicMap | None = None, *,
         raise MappingError(p, str(err)) from err
     except MemoryError as err:
         raise CorruptLogError(p, "the file asks for more memory than it can hold (corrupt sizes?)") from err
-    except (ValueError, KeyError, IndexError, OSError, EOFError, UnicodeDecodeError, OverflowError) as err:
+    except (ValueError, KeyError, IndexError, OSError, EOFError, UnicodeDecodeError, OverflowError, struct.error,
+            zlib.error, sqlite3.Error) as err:
         raise CorruptLogError(p, f"cannot read ({type(err).__name__}: {err})") from err
 

@@ -1,9 +1,10 @@
 """Raw message sources: what topics a file has, and their messages decoded into field columns.
 
 * MCAP (bare ``.mcap`` or inside a rosbag2 directory): our own reader over the file's summary and chunk/message
-  indexes; each chunk is decompressed once (with a bound on its claimed size and a CRC check) and its messages are
-  sliced out per channel with numpy, so a fixed-layout topic never passes through a per-message Python loop. Files
-  without a usable index are scanned record by record with the ``mcap`` library's stream reader instead.
+  indexes; each chunk holding a wanted channel is decompressed once (with a CRC check, and bounded by its claimed size:
+  see :func:`inflate`) and its messages are sliced out per channel with numpy, so a fixed-layout topic never passes
+  through a per-message Python loop. Files without a usable index are scanned record by record with the ``mcap``
+  library's stream reader instead (its chunks decompressed by :func:`inflate` too, its reads clamped to the file).
   Channels may be ROS 2 CDR, ROS 1, or JSON encoded.
 * ROS 1 ``.bag`` and uncompressed rosbag2 sqlite3: our own readers in :mod:`palletrone_logs.sources_native`.
 * Compressed or multi-file rosbag2 sqlite3 bags: rosbags' reader for raw bytes (:class:`RosbagsSource`), batched into
@@ -21,7 +22,7 @@ from collections import defaultdict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any, BinaryIO, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -31,7 +32,91 @@ from .rosmsg import Encoding, LayoutError, Leaf, TopicDecoder
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 MAX_CHUNK_BYTES = 1 << 30  # refuse chunks that claim more than 1 GiB uncompressed (decompression bombs)
+# above BOMB_FLOOR_BYTES, a chunk may claim at most MAX_RATIO times its compressed size: real ROS data compresses by
+# 2-50x, zeros by up to ~30 000x (zstd, bz2); lz4 cannot exceed ~255x, so an lz4 chunk is bounded by MAX_CHUNK_BYTES
+MAX_RATIO = 1024
+BOMB_FLOOR_BYTES = 64 << 20
 BATCH = 1 << 16
+
+
+class ClampedFile:
+    """A read-only binary file whose ``read(n)`` never asks for more than what is left of the file.
+
+    The ``mcap`` library reads a record's fields with ``read(length)`` using lengths taken from the file; a plain
+    buffered file allocates ``length`` bytes first, so one corrupt length of 4 GiB costs 4 GiB of address space."""
+
+    def __init__(self, f: BinaryIO, size: int) -> None:
+        self._f = f
+        self._size = size
+
+    def read(self, n: int = -1) -> bytes:
+        left = max(0, self._size - self._f.tell())
+        return self._f.read(left if n is None or n < 0 else min(n, left))
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        base = (0, self._f.tell(), self._size)[whence]
+        target = base + offset
+        if target < 0:
+            raise ValueError(f"seek to {target}, before the start of the file")
+        return self._f.seek(min(target, self._size))
+
+    def tell(self) -> int:
+        return self._f.tell()
+
+    def readable(self) -> bool:
+        return True
+
+    def seekable(self) -> bool:
+        return True
+
+
+def check_claim(path: Path, usize: int, csize: int) -> None:
+    """Refuse a chunk whose claimed uncompressed size ``usize`` is over the limit or implausible for ``csize``."""
+    if usize > MAX_CHUNK_BYTES:
+        raise CorruptLogError(path, f"chunk claims {usize} bytes uncompressed (limit {MAX_CHUNK_BYTES})")
+    if usize > BOMB_FLOOR_BYTES and usize > MAX_RATIO * csize:
+        raise CorruptLogError(path, f"chunk claims {usize} bytes uncompressed from {csize} compressed, a ratio "
+                                    f"over {MAX_RATIO} (a decompression bomb?)")
+
+
+def inflate(path: Path, compression: str, data: bytes, usize: int) -> bytes:
+    """Decompress one chunk (``zstd``, ``lz4``, ``bz2`` or none) to exactly its claimed ``usize`` bytes.
+
+    The claim is checked first (:func:`check_claim`) and the decompressors never produce more than ``usize + 1``
+    bytes, so a chunk that lies about its size costs at most what it claims."""
+    if compression in ("", "none"):
+        out = data
+    else:
+        check_claim(path, usize, len(data))
+        try:
+            if compression == "zstd":
+                import zstandard
+
+                # one-shot decompression allocates the frame's own content size when its header has one: it must
+                # be the claim; without one, the output buffer is the claim (+1 to notice a longer output)
+                fcs = zstandard.frame_content_size(data)
+                if fcs not in (-1, usize):
+                    raise CorruptLogError(path, f"chunk claims {usize} bytes uncompressed, its zstd frame {fcs}")
+                out = zstandard.ZstdDecompressor().decompress(data, max_output_size=usize + 1)
+            elif compression == "lz4":
+                import lz4.frame
+
+                out = lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=usize + 1)
+            elif compression == "bz2":
+                import bz2
+
+                out = bz2.BZ2Decompressor().decompress(data, max_length=usize + 1)
+            else:
+                raise CorruptLogError(path, f"unknown chunk compression {compression!r}")
+        except CorruptLogError:
+            raise
+        except Exception as err:  # zstd, lz4 and bz2 raise their own types
+            raise CorruptLogError(path, f"chunk does not decompress ({type(err).__name__}: {err})") from err
+    if len(out) > usize:
+        raise CorruptLogError(path, f"chunk decompresses to more than the {usize} bytes its header claims")
+    if len(out) != usize:
+        raise CorruptLogError(path, f"chunk decompressed to {len(out)} bytes, header says {usize}")
+    return out
 
 
 @dataclass
@@ -233,7 +318,8 @@ class McapSource(RawSource):
                     raise CorruptLogError(path, "not an MCAP file (bad magic)")
                 f.seek(0)
                 try:
-                    self.summary = SeekingReader(f, validate_crcs=True).get_summary()
+                    self.summary = SeekingReader(cast(IO[bytes], ClampedFile(f, self.size)), validate_crcs=True,
+                                                 record_size_limit=self.size).get_summary()
                 except (McapError, struct.error, ValueError, EOFError, KeyError, IndexError, UnicodeDecodeError):
                     self.summary = None
         except OSError as err:
@@ -265,13 +351,27 @@ class McapSource(RawSource):
 
     def _stream_records(self) -> Iterator[Any]:
         from mcap.exceptions import McapError
-        from mcap.stream_reader import StreamReader
+        from mcap.records import Chunk
+        from mcap.stream_reader import StreamReader, breakup_chunk
 
         try:
             with self.path.open("rb") as f:
-                reader = StreamReader(f, skip_magic=False, validate_crcs=True,
-                                      record_size_limit=MAX_CHUNK_BYTES)
-                yield from reader.records
+                reader = StreamReader(cast(IO[bytes], ClampedFile(f, self.size)), skip_magic=False, validate_crcs=True,
+                                      emit_chunks=True, record_size_limit=min(self.size, MAX_CHUNK_BYTES))
+                for rec in reader.records:
+                    if not isinstance(rec, Chunk):
+                        yield rec
+                        continue
+                    # decompress here, bounded by the chunk's claim (the library's own path is not bounded)
+                    data = inflate(self.path, rec.compression, rec.data, rec.uncompressed_size)
+                    if rec.uncompressed_crc and zlib.crc32(data) != rec.uncompressed_crc:
+                        raise CorruptLogError(self.path, "chunk CRC mismatch (the data is damaged)")
+                    plain = Chunk(compression="", data=data, message_end_time=rec.message_end_time,
+                                  message_start_time=rec.message_start_time, uncompressed_crc=0,
+                                  uncompressed_size=len(data))
+                    yield from breakup_chunk(plain)
+        except LogError:
+            raise
         except (McapError, struct.error, EOFError) as err:
             raise TruncatedLogError(self.path, f"MCAP data ends or breaks inside a record ({err})") from err
         except (ValueError, KeyError, IndexError, UnicodeDecodeError, zlib.error, MemoryError) as err:
@@ -301,35 +401,41 @@ class McapSource(RawSource):
     # -- messages
 
     def _chunks(
-        self,
+        self, cids: set[int],
     ) -> Iterator[tuple[NDArray[np.uint8], dict[int, NDArray[np.uint64]], dict[int, NDArray[np.int64]]]]:
-        """Yield (uncompressed chunk bytes, channel → message record offsets, channel → log times) per chunk."""
+        """Yield (uncompressed chunk bytes, channel → message record offsets, channel → log times) per chunk that
+        holds messages of channels ``cids`` (other chunks are not read)."""
         assert self.summary is not None
         index_dtype = np.dtype([("t", "<u8"), ("off", "<u8")])
         with self.path.open("rb") as f:
             for ci in sorted(self.summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
-                if ci.uncompressed_size > MAX_CHUNK_BYTES:
-                    raise CorruptLogError(self.path, f"chunk claims {ci.uncompressed_size} bytes uncompressed "
-                                                     f"(limit {MAX_CHUNK_BYTES})")
+                if not cids & set(ci.message_index_offsets):
+                    continue
+                check_claim(self.path, ci.uncompressed_size, ci.compressed_size)
                 if ci.chunk_start_offset + ci.chunk_length > self.size:
                     raise TruncatedLogError(self.path, "a chunk runs past the end of the file")
                 f.seek(ci.chunk_start_offset)
                 head = f.read(9)
                 if len(head) < 9 or head[0] != 0x06:
                     raise CorruptLogError(self.path, f"no chunk record at offset {ci.chunk_start_offset}")
-                body = f.read(struct.unpack_from("<Q", head, 1)[0])
+                blen = struct.unpack_from("<Q", head, 1)[0]
+                if ci.chunk_start_offset + 9 + blen > self.size:
+                    raise TruncatedLogError(self.path, "a chunk record runs past the end of the file")
+                body = f.read(blen)
                 data = self._decompress_chunk(body)
                 ub = np.frombuffer(data, np.uint8)
                 offsets: dict[int, NDArray[np.uint64]] = {}
                 times: dict[int, NDArray[np.int64]] = {}
                 for cid, mio in ci.message_index_offsets.items():
-                    if cid not in self.channels:
+                    if cid not in self.channels or cid not in cids:
                         continue
                     f.seek(mio)
                     mh = f.read(15)
                     if len(mh) < 15 or mh[0] != 0x07:
                         raise CorruptLogError(self.path, f"no message index at offset {mio}")
                     nbytes = struct.unpack_from("<I", mh, 11)[0]
+                    if mio + 15 + nbytes > self.size or nbytes % 16:
+                        raise CorruptLogError(self.path, f"the message index at offset {mio} has a broken length")
                     arr = np.frombuffer(f.read(nbytes), index_dtype)
                     if arr.shape[0] * 16 != nbytes:
                         raise TruncatedLogError(self.path, "a message index runs past the end of the file")
@@ -349,28 +455,9 @@ class McapSource(RawSource):
             raise TruncatedLogError(self.path, f"chunk header is broken ({err})") from err
         if len(records) != rlen:
             raise TruncatedLogError(self.path, "chunk data ends early")
-        if usize > MAX_CHUNK_BYTES:
-            raise CorruptLogError(self.path, f"chunk claims {usize} bytes uncompressed (limit {MAX_CHUNK_BYTES})")
-        try:
-            if comp == "":
-                data = records
-            elif comp == "zstd":
-                import zstandard
-
-                data = zstandard.ZstdDecompressor().decompress(records, max_output_size=max(usize, 1))
-            elif comp == "lz4":
-                import lz4.frame
-
-                dec = lz4.frame.LZ4FrameDecompressor()
-                data = dec.decompress(records, max_length=max(usize, 1))
-            else:
-                raise CorruptLogError(self.path, f"unknown chunk compression {comp!r}")
-        except CorruptLogError:
-            raise
-        except Exception as err:
-            raise CorruptLogError(self.path, f"chunk does not decompress ({type(err).__name__}: {err})") from err
-        if len(data) != usize:
-            raise CorruptLogError(self.path, f"chunk decompressed to {len(data)} bytes, header says {usize}")
+        if comp not in ("", "zstd", "lz4"):
+            raise CorruptLogError(self.path, f"unknown chunk compression {comp!r}")
+        data = inflate(self.path, comp, records, usize)
         if crc and zlib.crc32(data) != crc:
             raise CorruptLogError(self.path, "chunk CRC mismatch (the data is damaged)")
         return data
@@ -378,7 +465,7 @@ class McapSource(RawSource):
     def first_message(self, topic: str) -> bytes | None:
         ids = set(self.topics[topic].channel_ids)
         if self.summary is not None:
-            for ub, offsets, _times in self._chunks():
+            for ub, offsets, _times in self._chunks(ids):
                 for cid in ids:
                     if cid in offsets and len(offsets[cid]):
                         return self._slice(ub, offsets[cid][:1])[0]
@@ -405,7 +492,7 @@ class McapSource(RawSource):
         cid_topic = {cid: t for t in wanted for cid in self.topics[t].channel_ids}
         try:
             if self.summary is not None:
-                for ub, offsets, ctimes in self._chunks():
+                for ub, offsets, ctimes in self._chunks(set(cid_topic)):
                     for cid, offs in offsets.items():
                         topic = cid_topic.get(cid)
                         if topic is None or len(offs) == 0:

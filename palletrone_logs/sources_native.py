@@ -24,13 +24,14 @@ from .errors import CorruptLogError, LogError, TruncatedLogError
 from .rosmsg import LayoutError
 from .sources import (
     BATCH,
-    MAX_CHUNK_BYTES,
     RawSource,
     TopicData,
     TopicInfo,
     _feed_slices,
     _finish,
     _typestore_from_defs,
+    check_claim,
+    inflate,
 )
 
 U32 = struct.Struct("<I")
@@ -155,33 +156,16 @@ class Ros1BagSource(RawSource):
         if hdr.get("op") != b"\x05":
             raise CorruptLogError(self.path, f"no chunk record at byte {cpos}")
         usize = _u32(_need(hdr, "size", 4, self.path))
-        if usize > MAX_CHUNK_BYTES:
-            raise CorruptLogError(self.path, f"chunk claims {usize} bytes uncompressed (limit {MAX_CHUNK_BYTES})")
+        comp = hdr.get("compression", b"none").decode(errors="replace")
+        if comp not in ("none", "bz2", "lz4"):
+            raise CorruptLogError(self.path, f"unknown chunk compression {comp!r}")
         f.seek(cpos)
         hlen = _u32(f.read(4))
         f.seek(cpos + 4 + hlen)
         dlen = _u32(f.read(4))
+        check_claim(self.path, usize, dlen if comp != "none" else usize)
         raw = f.read(dlen)
-        comp = hdr.get("compression", b"none").decode(errors="replace")
-        try:
-            if comp == "none":
-                data = raw
-            elif comp == "bz2":
-                import bz2
-
-                data = bz2.BZ2Decompressor().decompress(raw, max_length=usize)
-            elif comp == "lz4":
-                import lz4.frame
-
-                data = lz4.frame.LZ4FrameDecompressor().decompress(raw, max_length=max(usize, 1))
-            else:
-                raise CorruptLogError(self.path, f"unknown chunk compression {comp!r}")
-        except CorruptLogError:
-            raise
-        except Exception as err:  # bz2/lz4 raise their own types
-            raise CorruptLogError(self.path, f"chunk does not decompress ({type(err).__name__}: {err})") from err
-        if len(data) != usize:
-            raise CorruptLogError(self.path, f"chunk decompressed to {len(data)} bytes, header says {usize}")
+        data = inflate(self.path, comp, raw, usize)
         return np.frombuffer(data, np.uint8), end
 
     def _chunk_indexes(self, f: BinaryIO, pos: int,
@@ -273,13 +257,17 @@ class Sqlite3Source(RawSource):
                     raise CorruptLogError(path, "not a rosbag2 database (no topics/messages tables)")
                 counts = dict(con.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
                 for tid, name, msgtype, ser in con.execute("SELECT id, name, type, serialization_format FROM topics"):
-                    info = self.topics.setdefault(name, TopicInfo(name, msgtype, "cdr" if ser == "cdr" else ser))
-                    info.channel_ids.append(int(tid))
-                    info.count += int(counts.get(tid, 0))
+                    if not (isinstance(tid, int) and isinstance(name, str) and isinstance(msgtype, str)):
+                        raise CorruptLogError(path, f"the topics table has a broken row ({tid!r}, {name!r}, "
+                                                    f"{msgtype!r})")
+                    info = self.topics.setdefault(name, TopicInfo(name, msgtype, "cdr" if ser == "cdr" else str(ser)))
+                    info.channel_ids.append(tid)
+                    count = counts.get(tid, 0)
+                    info.count += count if isinstance(count, int) else 0
                 if "message_definitions" in tables:
                     for msgtype, enc, text in con.execute(
                             "SELECT topic_type, encoding, encoded_message_definition FROM message_definitions"):
-                        if text:
+                        if text and isinstance(text, str) and isinstance(msgtype, str):
                             defs.append((msgtype, "idl" if enc == "ros2idl" else "msg", text))
             finally:
                 con.close()

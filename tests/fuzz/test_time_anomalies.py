@@ -1,0 +1,370 @@
+"""Time anomalies of the stamps, NaN/inf samples and missing streams: every path works with a warning or refuses
+with one of our errors, and never gives silently wrong numbers.
+
+The base flight is a seeded 4 s simulation (``exp1-4dof``); anomalies are injected into the stamps or samples of one
+stream by hypothesis. Checked on each: the quality report (exact counts, a warning whenever something is off), the
+``palletrone-logs info/validate`` commands on a written file, loading every format back (each sample keeps its own
+stamp), ``to_frame`` (finite, within the samples' range, never steeper than the samples), and the estimator replay.
+Identification is checked on fixed cases (it takes ~0.3 s per flight); the cases it does not survive yet are
+``xfail(strict=True)`` with the defect named (replay/ and ident/ belong to other parts of the project).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import itertools
+import json
+import math
+import tempfile
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from palletrone_logs import FlightLog, PalletroneError, Stream, load
+from palletrone_logs.cli import main as logs_main
+from palletrone_logs.quality import quality_report
+from palletrone_logs.schema import STREAMS
+from palletrone_logs.writers import write
+
+SECOND = 1_000_000_000
+SETTINGS = settings(max_examples=20, deadline=None, derandomize=True,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+
+
+@lru_cache(maxsize=1)
+def params() -> Any:
+    from replay.params import load_profile
+
+    return load_profile("paper")
+
+
+@lru_cache(maxsize=1)
+def base_log() -> FlightLog:
+    """A seeded 4 s simulated flight with every canonical stream (1 kHz imu/actuators/wrench, 200 Hz pose)."""
+    from replay.scenarios import get_scenario
+    from replay.simlog import run_scenario, to_flight_log
+
+    return to_flight_log(run_scenario(get_scenario("exp1-4dof"), params(), seed=1, duration=4.0), params())
+
+
+@lru_cache(maxsize=1)
+def short_log() -> FlightLog:
+    """The first 0.3 s of four streams of :func:`base_log` (to write and read back quickly)."""
+    log = base_log()
+    t_end = int(log["imu"].t_ns[0]) + 3 * SECOND // 10
+    out = []
+    for name in ("imu", "pose", "wrench_cmd", "actuators"):
+        s = log[name]
+        keep = np.asarray(s.t_ns) < t_end
+        out.append(Stream(name, s.t_ns[keep], s.data[keep], s.channels, s.provenance))
+    return FlightLog(out, log.metadata)
+
+
+@dataclass(frozen=True)
+class Anomaly:
+    """``kind`` at fraction ``at`` of the stream; ``size``: seconds (gap, jump_back) or a count (duplicate, nan,
+    inf)."""
+
+    kind: str
+    at: float
+    size: float
+
+
+STAMP_KINDS = ("duplicate", "swap", "gap", "jump_back", "all_same")
+SAMPLE_KINDS = ("nan", "inf")
+
+
+def anomalies(kinds: tuple[str, ...]) -> st.SearchStrategy[list[Anomaly]]:
+    one = st.builds(Anomaly, st.sampled_from(kinds), st.floats(0.05, 0.9),
+                    st.floats(0.002, 30.0, allow_nan=False))
+    return st.lists(one, min_size=1, max_size=3)
+
+
+def inject(log: FlightLog, name: str, anoms: list[Anomaly]) -> FlightLog:
+    """``log`` with the anomalies applied in order to stream ``name`` (stamps or samples)."""
+    s = log[name]
+    t = np.array(s.t_ns)
+    d = np.array(s.data)
+    n = len(t)
+    for a in anoms:
+        i = min(max(1, int(a.at * n)), n - 2)
+        if a.kind == "duplicate":
+            k = min(1 + int(a.size) % 5, n - i - 1)
+            t[i:i + k] = t[i - 1]
+        elif a.kind == "swap":
+            t[[i, i + 1]] = t[[i + 1, i]]
+        elif a.kind == "gap":
+            t[i:] += int(a.size * SECOND)
+        elif a.kind == "jump_back":
+            t[i:] -= int(min(a.size, 3.0) * SECOND)
+        elif a.kind == "all_same":
+            t[:] = t[0]
+        elif a.kind in ("nan", "inf"):
+            rows = (i + np.arange(1 + int(a.size) % 4) * 7) % n
+            col = int(a.size * 1000) % d.shape[1]
+            d[rows, col] = np.nan if a.kind == "nan" else (np.inf if int(a.size * 10) % 2 else -np.inf)
+    return log.with_streams([Stream(name, t, d, s.channels, s.provenance)])
+
+
+def test_base_flight_is_clean() -> None:
+    """The quality report of the unmodified flight has no warnings, so any warning below comes from an anomaly."""
+    for log in (base_log(), short_log()):
+        rep = quality_report(log)
+        assert rep.ok, rep.to_dict()
+
+
+def _expected_counts(t: np.ndarray[Any, Any], d: np.ndarray[Any, Any]) -> dict[str, int]:
+    # counted with plain Python, independently of quality.py's numpy
+    tl = t.tolist()
+    return {"duplicates": sum(b == a for a, b in itertools.pairwise(tl)),
+            "non_monotonic": sum(b < a for a, b in itertools.pairwise(tl)),
+            "nan": sum(math.isnan(v) for v in d.ravel().tolist()),
+            "inf": sum(math.isinf(v) for v in d.ravel().tolist())}
+
+
+@SETTINGS
+@given(name=st.sampled_from(["imu", "pose", "wrench_cmd", "actuators"]),
+       anoms=anomalies(STAMP_KINDS + SAMPLE_KINDS))
+def test_quality_report_counts_and_warns(name: str, anoms: list[Anomaly]) -> None:
+    log = inject(short_log(), name, anoms)
+    s = log[name]
+    q = quality_report(log).streams[name]
+    exp = _expected_counts(np.asarray(s.t_ns), np.asarray(s.data))
+    assert {k: getattr(q, k) for k in exp} == exp
+    dt = np.diff(np.asarray(s.t_ns))
+    pos = dt[dt > 0]
+    gap = bool(pos.size) and bool(np.any(dt > max(5 * np.median(pos), 1e6)))
+    anomalous = any(exp.values()) or gap
+    assert bool(q.warnings) == anomalous, (q.warnings, exp)
+    assert q.rate_hz is None or (math.isfinite(q.rate_hz) and q.rate_hz > 0)
+    assert math.isfinite(q.max_gap_s)
+
+
+def _kept(t: np.ndarray[Any, Any]) -> np.ndarray[Any, Any]:
+    """Samples ``to_frame`` keeps (documented: a sample whose stamp is not above every earlier one is dropped)."""
+    keep = np.ones(len(t), dtype=bool)
+    for k in range(1, len(t)):
+        keep[k] = t[k] > t[:k].max()
+    return keep
+
+
+@SETTINGS
+@given(name=st.sampled_from(["imu", "pose", "wrench_cmd", "actuators"]), anoms=anomalies(STAMP_KINDS),
+       rate=st.sampled_from([50.0, 333.0, 1000.0, 2500.0]))
+def test_to_frame_never_invents_numbers(name: str, anoms: list[Anomaly], rate: float) -> None:
+    """Duplicated, swapped or jumping stamps: the resampled values stay finite inside the stream's span, within its
+    range, and (linear channels) never steeper than the steepest step between kept samples: no infinite slopes."""
+    log = inject(short_log(), name, anoms)
+    s = log[name]
+    frame = log.to_frame(rate, [name])
+    g = frame["t_ns"].to_numpy()
+    assert g.dtype == np.int64
+    assert len(g) == 1 or bool(np.all(np.diff(g) == g[1] - g[0]) and g[1] > g[0])
+    t = np.asarray(s.t_ns)
+    keep = _kept(t)
+    tk, dk = t[keep], np.asarray(s.data)[keep]
+    inside = (g >= tk[0]) & (g <= tk[-1])
+    linear = STREAMS[name].resample in ("linear", "nlerp")
+    for i, c in enumerate(s.channels):
+        col = frame[f"{name}.{c}"].to_numpy()
+        assert np.all(np.isfinite(col[inside])), c
+        assert np.all(np.isnan(col[~inside])), c  # no extrapolation
+        if c in ("qw", "qx", "qy", "qz"):
+            continue
+        lo, hi = dk[:, i].min(), dk[:, i].max()
+        tol = 1e-9 * max(1.0, abs(lo), abs(hi))
+        assert col[inside].min() >= lo - tol and col[inside].max() <= hi + tol, c
+        if linear and len(tk) > 1 and inside.sum() > 1:
+            src_slope = np.max(np.abs(np.diff(dk[:, i])) / np.diff(tk))
+            gi = np.flatnonzero(inside)
+            run = gi[np.r_[True, np.diff(gi) == 1]]
+            fr_slope = np.max(np.abs(np.diff(col[run])) / np.diff(g[run])) if len(run) > 1 else 0.0
+            assert fr_slope <= src_slope * (1 + 1e-9) + 1e-12, c
+    if name == "pose":
+        q = frame[[f"pose.{c}" for c in ("qw", "qx", "qy", "qz")]].to_numpy()[inside]
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-9)
+
+
+def _run_cli(argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = logs_main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+@SETTINGS
+@given(name=st.sampled_from(["imu", "pose", "wrench_cmd", "actuators"]),
+       anoms=anomalies(STAMP_KINDS + SAMPLE_KINDS), fmt=st.sampled_from(["mcap", "db3", "bag", "csv", "parquet"]))
+def test_written_files_keep_every_sample_with_its_stamp(name: str, anoms: list[Anomaly], fmt: str) -> None:
+    """Write the anomalous log, load it back, run ``info`` and ``validate``: the ROS writers order messages by time
+    (stably), the tables keep file order; either way each sample comes back with its own stamp, and ``validate``
+    reports the anomalies that survive (exit 0, ``--strict`` exit 1)."""
+    log = inject(short_log(), name, anoms)
+    with tempfile.TemporaryDirectory() as d:
+        f = write(log, Path(d) / f"anomalous.{fmt}")
+        back = load(f)
+        src = log[name]
+        order = np.argsort(np.asarray(src.t_ns), kind="stable") if fmt in ("mcap", "db3", "bag") else \
+            np.arange(len(src))
+        got = back[name]
+        np.testing.assert_array_equal(got.t_ns, np.asarray(src.t_ns)[order])
+        np.testing.assert_array_equal(got.data, np.asarray(src.data)[order])
+        code, out, err = _run_cli(["validate", str(f), "--json"])
+        assert code == 0 and err == ""
+        rep = json.loads(out)
+        assert rep["streams"][name] == json.loads(json.dumps(quality_report(back).to_dict()))["streams"][name]
+        has_warnings = bool(rep["streams"][name]["warnings"])
+        assert _run_cli(["validate", str(f), "--strict"])[0] == (1 if has_warnings else 0)
+        code, out, _ = _run_cli(["info", str(f), "--json"])
+        assert code == 0 and json.loads(out)["streams"][name]["count"] == len(src)
+
+
+@pytest.mark.parametrize("drop", [["imu"], ["pose"], ["wrench_cmd", "actuators"], ["imu", "pose", "wrench_cmd"]])
+def test_missing_streams(tmp_path: Path, drop: list[str]) -> None:
+    """A log without some streams loads; ``validate`` names them as absent; the replay works with a warning (no
+    pose) or refuses with our error naming what it needs; so does identification."""
+    from ident.cli import identify
+    from replay.estimate import estimate
+
+    log = FlightLog([s for n, s in short_log().items() if n not in drop], short_log().metadata)
+    f = write(log, tmp_path / "partial.mcap")
+    back = load(f)
+    assert set(back) == set(log)
+    code, out, err = _run_cli(["validate", str(f)])
+    assert code == 0 and err == ""
+    assert "absent streams: " in out and all(n in out.split("absent streams: ")[1] for n in drop)
+    rep = quality_report(back)
+    assert set(drop) <= set(rep.absent)
+    try:
+        res = estimate(back, params())
+    except PalletroneError as e:
+        assert any(n in str(e) for n in drop)
+    else:
+        assert drop == ["pose"] and any("no pose" in w for w in res.warnings)
+        assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
+    if drop != ["pose"]:
+        with pytest.raises(PalletroneError):
+            identify(back, params())
+
+
+@SETTINGS
+@given(name=st.sampled_from(["imu", "pose", "wrench_cmd", "actuators"]), anoms=anomalies(STAMP_KINDS))
+def test_estimate_with_stamp_anomalies(name: str, anoms: list[Anomaly]) -> None:
+    """The DOB replay runs on the samples in file order: with bad stamps its numbers stay finite, and bad IMU
+    stamps are named in its warnings."""
+    from replay.estimate import estimate
+
+    log = inject(base_log(), name, anoms)
+    res = estimate(log, params())
+    assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
+    t = np.asarray(log["imu"].t_ns)
+    if not bool(np.all(np.diff(t) > 0)):
+        assert any("not strictly increasing" in w for w in res.warnings)
+
+
+@pytest.mark.xfail(strict=True, reason="issue 7 §2 (replay/estimate.py): one NaN or inf input sample poisons the "
+                                       "DOB filter states; every later output is non-finite and no warning says so")
+@pytest.mark.parametrize("name", ["imu", "wrench_cmd"])
+def test_estimate_with_one_bad_sample(name: str) -> None:
+    from replay.estimate import estimate
+
+    log = inject(base_log(), name, [Anomaly("nan", 0.3, 0.0)])
+    res = estimate(log, params())
+    tab = res.table.drop(columns="t_ns").to_numpy()
+    assert np.all(np.isfinite(tab)) or res.warnings
+
+
+def _nonfinite_paths(obj: Any, path: str = "") -> set[str]:
+    if isinstance(obj, dict):
+        return set().union(*(_nonfinite_paths(v, f"{path}.{k}") for k, v in obj.items()))
+    if isinstance(obj, list | tuple):
+        return set().union(*(_nonfinite_paths(v, f"{path}[{i}]") for i, v in enumerate(obj)))
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return {path}
+    return set()
+
+
+@lru_cache(maxsize=1)
+def _clean_identification() -> tuple[frozenset[str], frozenset[str]]:
+    from ident.cli import identify
+
+    rep = identify(base_log(), params())
+    return frozenset(_nonfinite_paths(rep)), frozenset(rep["warnings"])
+
+
+def _check_identification(log: FlightLog) -> None:
+    """Works with finite numbers (or new non-finite ones with a new warning), or refuses with our error."""
+    from ident.cli import identify
+
+    try:
+        rep = identify(log, params())
+    except PalletroneError:
+        return
+    base_nonfinite, base_warnings = _clean_identification()
+    new_nonfinite = _nonfinite_paths(rep) - base_nonfinite
+    new_warnings = set(rep["warnings"]) - base_warnings
+    assert not new_nonfinite or new_warnings, sorted(new_nonfinite)[:5]
+    # a mass is a finite number, or None (not available); NaN would be a number nobody asked for
+    assert all(s["mass_kg"] is None or math.isfinite(s["mass_kg"]) for s in rep["mass_segments"])
+
+
+IDENT_OK = {
+    "one duplicate imu stamp": ("imu", [Anomaly("duplicate", 0.4, 0.0)]),
+    "swapped imu stamps": ("imu", [Anomaly("swap", 0.6, 0.0)]),
+    "pose clock steps back 1 s": ("pose", [Anomaly("jump_back", 0.5, 1.0)]),
+    "pose gap of 2 s": ("pose", [Anomaly("gap", 0.5, 2.0)]),
+    "wrench_cmd duplicates": ("wrench_cmd", [Anomaly("duplicate", 0.3, 4.0), Anomaly("duplicate", 0.7, 4.0)]),
+}
+
+
+@pytest.mark.parametrize("case", list(IDENT_OK))
+def test_identify_with_mild_anomalies(case: str) -> None:
+    name, anoms = IDENT_OK[case]
+    _check_identification(inject(base_log(), name, anoms))
+
+
+def _dup_half(log: FlightLog) -> FlightLog:
+    s = log["imu"]
+    t = np.array(s.t_ns)
+    t[1::2] = t[0::2][: len(t[1::2])]
+    return log.with_streams([Stream("imu", t, s.data, s.channels, s.provenance)])
+
+
+def _inf_row(log: FlightLog, name: str) -> FlightLog:
+    s = log[name]
+    d = np.array(s.data)
+    d[len(d) // 3] = np.inf
+    return log.with_streams([Stream(name, s.t_ns, d, s.channels, s.provenance)])
+
+
+IDENT_XFAIL = {
+    # ident/mass.py flight_signals: dt = median(diff(t)) is 0, then _rate() divides by it (mass.py:228)
+    "half the imu stamps duplicated: ZeroDivisionError in ident/mass.py": lambda log: _dup_half(log),
+    # numpy.linalg.LinAlgError ('SVD did not converge') escapes from the identification
+    "an inf imu row: LinAlgError": lambda log: _inf_row(log, "imu"),
+    # ValueError('array must not contain infs or NaNs') from numpy escapes from the identification
+    "a NaN pose sample: ValueError from numpy": lambda log: inject(log, "pose", [Anomaly("nan", 0.3, 0.0)]),
+    # the mass comes out NaN, with only an unrelated warning about contact
+    "a NaN wrench_cmd sample: mass NaN without a warning": lambda log: inject(log, "wrench_cmd",
+                                                                               [Anomaly("nan", 0.3, 0.0)]),
+}
+
+
+@pytest.mark.xfail(strict=True, reason="issue 7 §2 (ident/): identification crashes or returns NaN silently on "
+                                       "these inputs; see each case's comment")
+@pytest.mark.parametrize("case", list(IDENT_XFAIL))
+def test_identify_with_bad_input(case: str) -> None:
+    log = IDENT_XFAIL[case](base_log())
+    try:
+        _check_identification(log)
+    except AssertionError:
+        raise
+    except Exception as err:  # anything not ours is the defect
+        raise AssertionError(f"{type(err).__name__}: {err}") from err
