@@ -34,9 +34,15 @@ def identify(log: Any, params: Any) -> dict[str, Any]:
 def identify_details(log: Any, params: Any) -> tuple[dict[str, Any], Any, Any]:
     """:func:`identify`'s report, and the ``FlightSignals`` and ``MassResult`` (recursive estimate, per-sample bins)
     it was computed from, for callers that show more than the report (the review)."""
+    from replay.sanitize import clean_log
+
     from .inertia import identify_inertia
     from .mass import flight_signals, identify_mass
 
+    # NaN/inf samples held, repeated or backward stamps dropped, each said in the warnings (a zero time step would
+    # otherwise divide a derivative by zero)
+    used = ("imu", "wrench_cmd", "actuators", "pose", "velocity", "human_wrench_truth", "mass_truth")
+    log, input_warnings = clean_log(log, used, monotonic=used)
     sig = flight_signals(log, params)
     mass = identify_mass(log, params, sig)
     inertia = [identify_inertia(log, params, sig, mass, i) for i in range(len(mass.segments))]
@@ -45,7 +51,7 @@ def identify_details(log: Any, params: Any) -> tuple[dict[str, Any], Any, Any]:
     out["inertia_by_segment"] = [i.to_json() for i in inertia]
     out["handle_arm_source"] = mass.handle_arm_source
     out["wrench_source"] = sig.wrench_source
-    warnings = list(mass.warnings)
+    warnings = [*input_warnings, *mass.warnings]
     for i, r in enumerate(inertia):
         for axis, ok in zip("xyz", r.identifiable, strict=True):
             if not ok:

@@ -33,6 +33,7 @@ from replay.blocks.dob import RotationalDob, TranslationalDob
 from replay.blocks.wrench import phri_wrench
 from replay.errors import MissingStreamError
 from replay.params import Params
+from replay.sanitize import clean_log
 from replay.sim import nominal_applied_wrench
 
 FloatArray = NDArray[np.float64]
@@ -40,6 +41,9 @@ DOB_CHANNELS = ("dob_fx", "dob_fy", "dob_fz", "dob_tx", "dob_ty", "dob_tz")
 HUMAN_CHANNELS = ("human_fx", "human_fy", "human_fz", "human_tz")
 REF_CHANNELS = ("ref_x", "ref_y", "ref_z", "ref_yaw")
 COLUMNS = ("t_ns", *DOB_CHANNELS, *HUMAN_CHANNELS, *REF_CHANNELS)
+INPUT_STREAMS = ("imu", "wrench_cmd", "actuators", "pose")
+"""What the replay reads; their NaN/inf samples are held at the last finite value, with a warning
+(:func:`replay.sanitize.clean_log`)."""
 
 
 @dataclass
@@ -98,9 +102,9 @@ def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> Estimat
 
     ``compare``: also compute the deviation from the log's own ``onboard_estimate`` / ``reference``.
     """
+    log, warnings = clean_log(log, INPUT_STREAMS)  # a NaN would poison every later filter output
     imu = _imu(log)
     t = np.asarray(imu.t_ns)
-    warnings: list[str] = []
     if len(t) > 1 and not bool(np.all(np.diff(t) > 0)):
         warnings.append("imu stamps are not strictly increasing; the filters run in file order")
     f_imu = imu.columns("accel_x", "accel_y", "accel_z")

@@ -5,8 +5,8 @@ The base flight is a seeded 4 s simulation (``exp1-4dof``); anomalies are inject
 stream by hypothesis. Checked on each: the quality report (exact counts, a warning whenever something is off), the
 ``palletrone-logs info/validate`` commands on a written file, loading every format back (each sample keeps its own
 stamp), ``to_frame`` (finite, within the samples' range, never steeper than the samples), and the estimator replay.
-Identification is checked on fixed cases (it takes ~0.3 s per flight); the cases it does not survive yet are
-``xfail(strict=True)`` with the defect named (replay/ and ident/ belong to other parts of the project).
+Identification is checked on fixed cases (it takes ~0.3 s per flight), among them the ones that used to crash or return
+NaN silently (now held or dropped by ``replay.sanitize``, with a warning).
 """
 
 from __future__ import annotations
@@ -269,16 +269,19 @@ def test_estimate_with_stamp_anomalies(name: str, anoms: list[Anomaly]) -> None:
         assert any("not strictly increasing" in w for w in res.warnings)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 §2 (replay/estimate.py): one NaN or inf input sample poisons the "
-                                       "DOB filter states; every later output is non-finite and no warning says so")
 @pytest.mark.parametrize("name", ["imu", "wrench_cmd"])
 def test_estimate_with_one_bad_sample(name: str) -> None:
+    """One NaN input sample would poison the DOB filter states for the rest of the flight: it is held at the last
+    finite value (replay.sanitize) and the warning names the stream."""
     from replay.estimate import estimate
 
     log = inject(base_log(), name, [Anomaly("nan", 0.3, 0.0)])
     res = estimate(log, params())
     tab = res.table.drop(columns="t_ns").to_numpy()
-    assert np.all(np.isfinite(tab)) or res.warnings
+    assert np.all(np.isfinite(tab))
+    assert any(w.startswith(f"{name}: ") and "NaN or inf" in w for w in res.warnings), res.warnings
+    clean = estimate(base_log(), params()).table.drop(columns="t_ns").to_numpy()
+    assert np.max(np.abs(tab - clean)) < 1.0  # one held sample moves the estimates by far less than a push
 
 
 def _nonfinite_paths(obj: Any, path: str = "") -> set[str]:
@@ -344,27 +347,33 @@ def _inf_row(log: FlightLog, name: str) -> FlightLog:
     return log.with_streams([Stream(name, s.t_ns, d, s.channels, s.provenance)])
 
 
-IDENT_XFAIL = {
-    # ident/mass.py flight_signals: dt = median(diff(t)) is 0, then _rate() divides by it (mass.py:228)
-    "half the imu stamps duplicated: ZeroDivisionError in ident/mass.py": lambda log: _dup_half(log),
-    # numpy.linalg.LinAlgError ('SVD did not converge') escapes from the identification
-    "an inf imu row: LinAlgError": lambda log: _inf_row(log, "imu"),
-    # ValueError('array must not contain infs or NaNs') from numpy escapes from the identification
-    "a NaN pose sample: ValueError from numpy": lambda log: inject(log, "pose", [Anomaly("nan", 0.3, 0.0)]),
-    # the mass comes out NaN, with only an unrelated warning about contact
-    "a NaN wrench_cmd sample: mass NaN without a warning": lambda log: inject(log, "wrench_cmd",
-                                                                               [Anomaly("nan", 0.3, 0.0)]),
+IDENT_BAD = {
+    # were: a zero time step (median of the stamp differences) and a ZeroDivisionError in ident/mass.py
+    "half the imu stamps duplicated": ("imu", "dropped", lambda log: _dup_half(log)),
+    # were: numpy.linalg.LinAlgError ('SVD did not converge') escaping from the identification
+    "an inf imu row": ("imu", "NaN or inf", lambda log: _inf_row(log, "imu")),
+    # were: ValueError('array must not contain infs or NaNs') from numpy
+    "a NaN pose sample": ("pose", "NaN or inf", lambda log: inject(log, "pose", [Anomaly("nan", 0.3, 0.0)])),
+    # was: the mass NaN, with only an unrelated warning about contact
+    "a NaN wrench_cmd sample": ("wrench_cmd", "NaN or inf",
+                                lambda log: inject(log, "wrench_cmd", [Anomaly("nan", 0.3, 0.0)])),
 }
 
 
-@pytest.mark.xfail(strict=True, reason="issue 7 §2 (ident/): identification crashes or returns NaN silently on "
-                                       "these inputs; see each case's comment")
-@pytest.mark.parametrize("case", list(IDENT_XFAIL))
+@pytest.mark.parametrize("case", list(IDENT_BAD))
 def test_identify_with_bad_input(case: str) -> None:
-    log = IDENT_XFAIL[case](base_log())
+    """Identification holds NaN/inf samples and drops non-increasing stamps (replay.sanitize), says so in its
+    warnings, and its numbers stay finite."""
+    from ident.cli import identify
+
+    stream, what, make = IDENT_BAD[case]
+    log = make(base_log())
     try:
         _check_identification(log)
     except AssertionError:
         raise
     except Exception as err:  # anything not ours is the defect
         raise AssertionError(f"{type(err).__name__}: {err}") from err
+    rep = identify(log, params())
+    assert any(w.startswith(f"{stream}: ") and what in w for w in rep["warnings"]), rep["warnings"]
+    assert all(math.isfinite(s["mass_kg"]) for s in rep["mass_segments"])
