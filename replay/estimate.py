@@ -107,6 +107,15 @@ def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> Estimat
     t = np.asarray(imu.t_ns)
     if len(t) > 1 and not bool(np.all(np.diff(t) > 0)):
         warnings.append("imu stamps are not strictly increasing; the filters run in file order")
+    if len(t) > 2:
+        dt = np.diff(t)
+        step = float(np.median(dt))
+        gaps = np.flatnonzero(np.abs(dt) > 10 * step) if step > 0 else np.array([], dtype=np.int64)
+        if gaps.size:
+            worst = int(gaps[np.argmax(np.abs(dt[gaps]))])
+            warnings.append(f"imu: {gaps.size} gap(s) or clock jump(s) of more than 10 sample periods (the largest "
+                            f"{dt[worst] * 1e-9:+.3f} s, {(int(t[worst]) - int(t[0])) * 1e-9:.3f} s after the start); "
+                            f"the filters step through them as one sample")
     f_imu = imu.columns("accel_x", "accel_y", "accel_z")
     gyro = imu.columns("gyro_x", "gyro_y", "gyro_z")
     w, source = applied_wrench(log, params, t)

@@ -267,6 +267,9 @@ def test_estimate_with_stamp_anomalies(name: str, anoms: list[Anomaly]) -> None:
     t = np.asarray(log["imu"].t_ns)
     if not bool(np.all(np.diff(t) > 0)):
         assert any("not strictly increasing" in w for w in res.warnings)
+    dt = np.diff(t)
+    if np.median(dt) > 0 and np.any(np.abs(dt) > 10 * np.median(dt)):
+        assert any("gap(s) or clock jump(s)" in w for w in res.warnings)
 
 
 @pytest.mark.parametrize("name", ["imu", "wrench_cmd"])
