@@ -218,3 +218,15 @@ def test_bundled_default_flight_is_reviewed_without_log_argument(tmp_path: Path,
     assert "exp3-cargo.mcap" in out and (tmp_path / "review.rrd").is_file()
     ents = read_rrd(tmp_path / "review.rrd")
     assert len(ents["/signals/imu/accel"].times) == len(load(Path(out.split()[0]))["imu"])
+
+
+def test_servers_bind_to_localhost_unless_told() -> None:
+    """Issue 7: ``--serve-web`` (and the screenshot's server) bind to 127.0.0.1 unless ``--bind`` says otherwise."""
+    from dashboards.cli import build_parser
+    from dashboards.viewer import serve_command
+
+    args = build_parser().parse_args(["--serve-web"])
+    assert args.bind == "127.0.0.1"
+    cmd = serve_command(Path("r.rrd"), args.bind, 9090, 9876)
+    assert cmd[cmd.index("--bind") + 1] == "127.0.0.1"
+    assert build_parser().parse_args(["--serve-web", "--bind", "0.0.0.0"]).bind == "0.0.0.0"
