@@ -5,7 +5,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: review test install install-dev lint bench baselines clean
+.PHONY: review test install install-dev lint bench baselines fuzz clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -31,6 +31,9 @@ test: lint
 bench: install-dev
 	$(BIN)/python benchmarks/bench_load.py --markdown benchmarks/out/load.md
 	$(BIN)/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
+
+fuzz: install-dev
+	$(BIN)/python benchmarks/fuzz_readers.py --cases 10000 --seed 1 --markdown benchmarks/out/fuzz_readers.md
 
 baselines: install-dev
 	$(BIN)/palletrone-replay regress sample_logs --baselines tests/baselines --update
