@@ -38,11 +38,16 @@ def human_force(log: FlightLog, params: Params, t_ns: NDArray[np.int64], axis: i
     return hold(tab["t_ns"].to_numpy(), tab[[f"human_f{name}"]].to_numpy(), t_ns)[:, 0], "estimate (Eq. 8)"
 
 
-def _h1(u: FloatArray, y: FloatArray, fs: float, nper: int) -> tuple[FloatArray, NDArray[np.complex128], FloatArray]:
-    f, puu = signal.welch(u, fs, nperseg=nper)
+def _h1(u: FloatArray, y: FloatArray, fs: float, nper: int,
+        puu: FloatArray | None = None) -> tuple[FloatArray, NDArray[np.complex128], FloatArray]:
+    """H1 = P_uy / P_uu and the coherence |P_uy|² / (P_uu P_yy) (what ``scipy.signal.coherence`` computes, from the
+    same Welch spectra instead of computing them again); ``puu``: the input's spectrum when already known."""
+    f, pyy = signal.welch(y, fs, nperseg=nper)
+    if puu is None:
+        _, puu = signal.welch(u, fs, nperseg=nper)
     _, puy = signal.csd(u, y, fs, nperseg=nper)
     with np.errstate(divide="ignore", invalid="ignore"):  # no input power at all: NaN, i.e. not coherent
-        _, coh = signal.coherence(u, y, fs, nperseg=nper)
+        coh = np.abs(puy) ** 2 / puu / pyy
         h = puy / puu
     return f, h, coh
 
@@ -57,7 +62,8 @@ def frequency_response(log: FlightLog, params: Params, mass_kg: float, *, axis: 
     u = u - np.mean(u)
     acc = imu[f"accel_{'xyz'[axis]}"] - np.mean(imu[f"accel_{'xyz'[axis]}"])
     nper = min(len(t), max(16, round(segment_s * fs)))
-    f, h_acc, coh_acc = _h1(u, acc, fs, nper)
+    _, puu = signal.welch(u, fs, nperseg=nper)
+    f, h_acc, coh_acc = _h1(u, acc, fs, nper, puu)
     out: dict[str, Any] = {"axis": "xyz"[axis], "input": source, "freq_hz": f, "segment_s": nper / fs}
     w = 2 * np.pi * f
     loop = horizontal_loop(params, m=mass_kg)
@@ -72,7 +78,7 @@ def frequency_response(log: FlightLog, params: Params, mass_kg: float, *, axis: 
         c, s = np.cos(yaw), np.sin(yaw)
         d = p - p[0]
         body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])[:, axis]
-        _, h_pos, coh_pos = _h1(u, signal.detrend(body), fs, nper)
+        _, h_pos, coh_pos = _h1(u, signal.detrend(body), fs, nper, puu)
         out["position"] = {"H1": h_pos, "coherence": coh_pos, "model": g_model, "nominal": g_nominal}
     good = (coh_acc >= coherence_min) & (f >= band_hz[0]) & (f <= band_hz[1])
     out["fidelity"] = _fidelity(h_acc, nominal, model, good, f)

@@ -50,6 +50,16 @@ class InertiaResult:
 
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
     """Torque about the CoM (N, 3) N·m body FRD: the actuators' (measured when logged), plus the human's if logged."""
+    w, human, src = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
+    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p
+    if human is not None:
+        t = t + human
+    return t, src
+
+
+def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, FloatArray | None, str]:
+    """The wrench (N, 6) about the body origin, the human torque (N, 3) about the CoM (or None), and their source;
+    the same for every mass segment."""
     alloc = Allocator.from_geometry(params.vehicle.rotors)
     if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
         act = log["actuators"]
@@ -60,12 +70,12 @@ def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -
     else:
         w = s.applied
         src = s.wrench_source
-    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p
+    human = None
     if "human_wrench_truth" in log and log["human_wrench_truth"].has("tx"):
         h = log["human_wrench_truth"]
-        t = t + hold(np.asarray(h.t_ns), h.columns("tx", "ty", "tz"), s.t_ns)
+        human = hold(np.asarray(h.t_ns), h.columns("tx", "ty", "tz"), s.t_ns)
         src += " + human_wrench_truth"
-    return t, src
+    return w, human, src
 
 
 def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: MassResult,
@@ -77,10 +87,7 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
     com = np.array([*seg.com_offset_m, 0.0]) if all(np.isfinite(seg.com_offset_m)) else np.zeros(3)
     torque, src = _torque(log, params, s, com)
     win = max(5, round(window_s / s.dt) | 1)
-    alpha = savgol_filter(s.gyro, win, 3, deriv=1, delta=s.dt, axis=0)  # angular acceleration, rad/s^2
-    # the derivative's noise floor: high-pass residual of the gyro through the same derivative
-    resid = s.gyro - savgol_filter(s.gyro, win, 3, axis=0)
-    noise = np.std(savgol_filter(resid, win, 3, deriv=1, delta=s.dt, axis=0), axis=0) + 1e-12
+    alpha, noise = s.cached(("inertia_alpha", win), lambda: _angular_acceleration(s, win))
     idx = np.arange(a, b)
     if "human_wrench_truth" not in log:  # unknown human torque: contact-free samples only
         from .mass import quiet_mask
@@ -93,7 +100,7 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
     for _ in range(2):  # gyroscopic term W x J W with the current estimate
         w = s.gyro[idx]
         T_eff = T - np.cross(w, w * J0)
-        J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(A[:, i] @ A[:, i], 1e-30)) for i in range(3)])
+        J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(float(A[:, i] @ A[:, i]), 1e-30)) for i in range(3)])
         J0 = np.where(np.isfinite(J_est) & (J_est > 0), J_est, J0)
     snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
     G = A.T @ A if len(idx) else np.eye(3)
@@ -106,6 +113,16 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
         [float(std[i]) if ident[i] else None for i in range(3)],
         ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s),
     )
+
+
+def _angular_acceleration(s: FlightSignals, win: int) -> tuple[FloatArray, FloatArray]:
+    """Angular acceleration (N, 3) rad/s² body FRD, a Savitzky–Golay derivative of the gyro over ``win`` samples,
+    and its noise floor per axis (3,) rad/s²; the same for every mass segment."""
+    alpha = savgol_filter(s.gyro, win, 3, deriv=1, delta=s.dt, axis=0)  # angular acceleration, rad/s^2
+    # the derivative's noise floor: high-pass residual of the gyro through the same derivative
+    resid = s.gyro - savgol_filter(s.gyro, win, 3, axis=0)
+    noise = np.std(savgol_filter(resid, win, 3, deriv=1, delta=s.dt, axis=0), axis=0) + 1e-12
+    return alpha, noise
 
 
 def _bootstrap_std(A: FloatArray, T: FloatArray, block: int, draws: int = 200) -> FloatArray:

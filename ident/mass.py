@@ -28,18 +28,23 @@ reported beside it (the "recursive mass estimate").
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
-from replay.estimate import applied_wrench, estimate
+from replay.blocks.dob import RotationalDob, TranslationalDob
+from replay.errors import MissingStreamError
+from replay.estimate import INPUT_STREAMS, applied_wrench
 from replay.params import Params
+from replay.sanitize import clean_log
 
 FloatArray = NDArray[np.float64]
 BIN_S = 0.05
+T = TypeVar("T")
 
 
 @dataclass
@@ -55,20 +60,37 @@ class FlightSignals:
     e_t: FloatArray  # (N, 3) N·m, torque DOB estimate (replayed)
     wrench_source: str
     dt: float
+    # what more than one step derives from these signals (the contact mask, the gyro's derivative ...), computed once
+    cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def cached(self, key: Any, compute: Callable[[], T]) -> T:
+        """``compute()`` once per ``key`` for these signals (the result is shared: callers must not change it)."""
+        if key not in self.cache:
+            self.cache[key] = compute()
+        out: T = self.cache[key]
+        return out
 
 
 def flight_signals(log: FlightLog, params: Params) -> FlightSignals:
-    """Replay the DOBs over ``log`` (so identification does not depend on what the vehicle happened to log)."""
-    est = estimate(log, params)
-    tab = est.table
-    t = tab["t_ns"].to_numpy()
+    """Replay the DOBs over ``log`` (so identification does not depend on what the vehicle happened to log).
+
+    The same blocks and applied wrench as :func:`replay.estimate.estimate` (Fig. 3, Eq. 7), without the Eq. (8)
+    wrench, the admittance and the table it also builds: identification needs only the two DOB estimates, and the
+    applied wrench it computes on the way."""
+    log, _ = clean_log(log, INPUT_STREAMS)  # as estimate() does: NaN/inf held (identify() has cleaned and said so)
+    if "imu" not in log or not log["imu"].has("accel_x", "gyro_x"):
+        have = list(log["imu"].channels) if "imu" in log else "no imu stream"
+        raise MissingStreamError(f"{log.metadata.source_file}: needs 'imu' with accel_* and gyro_* (has {have})")
     imu = log["imu"]
+    t = np.asarray(imu.t_ns)
+    f_imu = imu.columns("accel_x", "accel_y", "accel_z")
+    gyro = imu.columns("gyro_x", "gyro_y", "gyro_z")
     w, src = applied_wrench(log, params, t)
+    e_f = TranslationalDob.from_params(params).run(TranslationalDob.inputs(f_imu, w[:, :3]))  # Fig. 3(a), Eq. (7)
+    e_t = RotationalDob.from_params(params).run(RotationalDob.inputs(gyro, w[:, 3:]))  # Fig. 3(b)
     dt = float(np.median(np.diff(t))) * 1e-9 if len(t) > 1 else params.loop.dt
-    return FlightSignals(
-        t, (t - t[0]) * 1e-9, imu.columns("accel_x", "accel_y", "accel_z"), imu.columns("gyro_x", "gyro_y", "gyro_z"),
-        w, tab[["dob_fx", "dob_fy", "dob_fz"]].to_numpy(), tab[["dob_tx", "dob_ty", "dob_tz"]].to_numpy(), src, dt,
-    )
+    return FlightSignals(t, (t - t[0]) * 1e-9, f_imu, gyro, w, np.asarray(e_f, dtype=float),
+                         np.asarray(e_t, dtype=float), src, dt)
 
 
 def _bins(x: FloatArray, per_bin: int) -> FloatArray:
@@ -114,15 +136,30 @@ def change_points(y: FloatArray, min_size: int, penalty: float | None = None) ->
 
 
 def rls_mass(phi: FloatArray, y: FloatArray, lam: float, m0: float) -> FloatArray:
-    """Recursive least squares with forgetting ``lam`` for ``y = m phi`` (scalars per sample) → m_k (N,)."""
-    out = np.empty(len(y))
-    theta, p = m0, 1e2
-    for k, (ph, yk) in enumerate(zip(phi.tolist(), y.tolist(), strict=True)):
-        if np.isfinite(ph) and np.isfinite(yk):
-            g = p * ph / (lam + ph * p * ph)  # RLS gain
-            theta = theta + g * (yk - ph * theta)
-            p = (p - g * ph * p) / lam
-        out[k] = theta
+    """Recursive least squares with forgetting ``lam`` for ``y = m phi`` (scalars per sample) → m_k (N,).
+
+    Per finite sample: g = p phi / (lam + phi² p), theta += g (y - phi theta), p = (p - g phi p) / lam. For a scalar
+    this is 1/p_k = lam / p_(k-1) + phi², theta_k = n_k p_k with n_k = lam n_(k-1) + phi y (n_0 = m0 / p_0): the
+    exponentially weighted least squares with the prior m0 of weight 1/p_0. Both sums are first-order recursions,
+    run with ``lfilter``; samples that are not finite leave the estimate where it was.
+    """
+    from scipy.signal import lfilter
+
+    phi = np.asarray(phi, dtype=float)
+    y = np.asarray(y, dtype=float)
+    out = np.full(len(y), float(m0))
+    ok = np.flatnonzero(np.isfinite(phi) & np.isfinite(y))
+    if len(ok) == 0:
+        return out
+    p0 = 1e2
+    ph, yk = phi[ok], y[ok]
+    a = [1.0, -lam]
+    den = lfilter([1.0], a, ph * ph, zi=[lam / p0])[0]  # 1/p_k = lam / p_(k-1) + phi_k²  (RLS covariance)
+    num = lfilter([1.0], a, ph * yk, zi=[lam * m0 / p0])[0]  # n_k = lam n_(k-1) + phi_k y_k
+    theta = num / den  # RLS estimate theta_k = p_k n_k
+    # hold the last update over samples that are not finite (m0 before the first one)
+    last = np.searchsorted(ok, np.arange(len(y)), side="right") - 1  # the last finite sample at or before k
+    out[last >= 0] = theta[last[last >= 0]]
     return out
 
 
@@ -184,8 +221,9 @@ def _dilate(mask: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
     """True within ``n`` samples of any True of ``mask``."""
     if n <= 0 or not mask.any():
         return mask.copy()
-    c = np.convolve(mask.astype(float), np.ones(2 * n + 1), "same")
-    return np.asarray(c > 0.5)
+    from scipy.ndimage import maximum_filter1d
+
+    return np.asarray(maximum_filter1d(mask, 2 * n + 1, mode="constant", cval=False), dtype=bool)
 
 
 def _rate(x: FloatArray, dt: float, smooth_s: float = 0.1) -> FloatArray:
@@ -200,11 +238,18 @@ def quiet_mask(s: FlightSignals, arm: float, force_n: float, torque_nm: float,
     and the roll and pitch torques not changing (their static levels move with the CoM when cargo is placed
     off-centre, so their *levels* are judged per segment), with ``guard_s`` around every contact for the Q-filter
     transients."""
+    return s.cached(("quiet_mask", arm, force_n, torque_nm, guard_s),
+                    lambda: _quiet_mask(s, arm, force_n, torque_nm, guard_s))
+
+
+def _quiet_mask(s: FlightSignals, arm: float, force_n: float, torque_nm: float, guard_s: float) -> NDArray[np.bool_]:
     # no contact has no horizontal force and no yaw torque at all (cargo adds neither)
     busy = (np.hypot(s.e_f[:, 0], s.e_f[:, 1]) > force_n) | (np.abs(s.e_t[:, 2]) > torque_nm)
     for x in (s.e_t[:, 0], s.e_t[:, 1]):  # roll and pitch torques: their static levels move with the CoM
         busy |= np.abs(_rate(x, s.dt, 0.25)) > 8 * torque_nm  # N·m/s
-    return ~_dilate(busy, round(guard_s / s.dt))
+    quiet = ~_dilate(busy, round(guard_s / s.dt))
+    quiet.flags.writeable = False  # shared through the cache
+    return quiet
 
 
 def _steady(s: FlightSignals, idx: NDArray[np.int64], arm: float, force_n: float,
@@ -232,14 +277,22 @@ def _significant(y: FloatArray, cps: list[int], min_step: float) -> list[int]:
     """Change points whose level change (segment means on either side) is at least ``min_step``; the weakest
     change below it is merged away first, until all that remain are real steps."""
     cps = list(cps)
+    bounds = [0, *cps, len(y)]
+    means = [float(np.mean(y[a:b])) for a, b in itertools.pairwise(bounds)]
+    steps = [abs(means[i + 1] - means[i]) for i in range(len(cps))]
     while cps:
-        bounds = [0, *cps, len(y)]
-        means = [float(np.mean(y[a:b])) for a, b in itertools.pairwise(bounds)]
-        steps = [abs(means[i + 1] - means[i]) for i in range(len(cps))]
         i = int(np.argmin(steps))
         if steps[i] >= min_step:
             break
+        # merge the segments either side of change point i: one new mean, the two steps beside it change
         cps.pop(i)
+        bounds.pop(i + 1)
+        means[i : i + 2] = [float(np.mean(y[bounds[i] : bounds[i + 1]]))]
+        steps.pop(i)
+        if i > 0:
+            steps[i - 1] = abs(means[i] - means[i - 1])
+        if i < len(steps):
+            steps[i] = abs(means[i + 1] - means[i])
     return cps
 
 

@@ -1,0 +1,673 @@
+"""``palletrone-ident batch``: identify every flight under some paths into one table, and plot the trend.
+
+    palletrone-ident batch PATH... -o results.parquet [--jobs N | --dask-scheduler ADDRESS] [--force]
+                           [--topics F] [--profile NAME] [--set K=V ...] [--debug]
+
+Every log under the paths is identified with :func:`ident.cli.identify`: a file named on the command line; in
+directories (searched recursively, hidden entries skipped) every file with a log suffix (``.mcap .bag .db3 .parquet
+.csv .txt``; a broken one gives an error row) or whose content :func:`palletrone_logs.detect` recognises, and every
+rosbag2 directory (one log). The table has one row per flight and mass segment: the file (absolute path), the sha256
+of its content, the flight's start and duration, every identified quantity with its uncertainty, the warnings and,
+for a flight that could not be identified, the error (one row, the quantities empty). Table and plot are written
+atomically (temporary names, renamed when both are complete): an interrupted or failed run never leaves a partial
+file, and the previous table stays as it was (an interrupted run writes nothing).
+
+Running again with the same output skips flights already in it (by content hash and the same parameters) and keeps
+their rows; flights that failed before are tried again; ``--force`` recomputes everything. A trend plot across the
+flights (mass per segment with error bars, CoM, inertia, pHRI fidelity) is written beside the table
+(``results.trend.png``).
+
+The work of one flight is :func:`identify_file`, which never raises for a bad file (it returns an error row). It is
+what runs everywhere: in this process (``--jobs 1``, the default), in local worker processes (``--jobs N``, a
+:class:`concurrent.futures.ProcessPoolExecutor`), or on an existing Dask cluster (``--dask-scheduler ADDRESS``, a
+:class:`distributed.Client`; the workers must see the files under the same paths).
+
+Exit status: 0 when the batch is done, also when some flights failed (they are error rows; the summary counts them);
+2 on unusable usage (no logs found, a path that does not exist, an output that cannot be written, bad parameters, an
+unreachable scheduler); 130 when interrupted (nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import contextlib
+import hashlib
+import math
+import multiprocessing
+import os
+import sys
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from palletrone_logs import OutputError, PalletroneError, clikit, detect, load
+from palletrone_logs.errors import LogNotFoundError
+from palletrone_logs.mapping import load_topic_map
+from palletrone_logs.readers import SUFFIX_FORMAT
+from palletrone_logs.writers import atomic_path
+from replay.params import apply_overrides, load_profile
+
+from .cli import identify
+
+PROG = "palletrone-ident batch"
+HASH_CHUNK = 1 << 20
+# the columns of the table, in order (columns of a future report item, e.g. ``rendered_admittance``, come after)
+COLUMNS = [
+    "file", "content_hash", "format", "start_time", "duration_s", "n_segments", "segment",
+    "t_start_s", "t_end_s", "mass_kg", "mass_std_kg",
+    "mass_force_balance_kg", "mass_force_balance_std_kg", "mass_dob_bias_kg", "mass_dob_bias_std_kg",
+    "mass_vertical_ls_kg", "mass_vertical_ls_std_kg",
+    "com_x_m", "com_y_m",
+    "J_xx_kgm2", "J_yy_kgm2", "J_zz_kgm2", "J_xx_std_kgm2", "J_yy_std_kgm2", "J_zz_std_kgm2",
+    "J_xx_identifiable", "J_yy_identifiable", "J_zz_identifiable",
+    "excitation_snr_x", "excitation_snr_y", "excitation_snr_z", "inertia_condition_number", "torque_source",
+    "handle_arm_m", "handle_arm_source", "wrench_source",
+    "frf_axis", "frf_input", "frf_band_lo_hz", "frf_band_hi_hz", "frf_points",
+    "frf_mag_dev_db_rms", "frf_mag_dev_db_max", "frf_phase_dev_deg_rms", "frf_phase_dev_deg_max",
+    "frf_model_mag_dev_db_rms", "frf_model_phase_dev_deg_rms",
+    "warnings", "n_warnings", "error", "settings", "settings_hash",
+]
+INT_COLUMNS = ("n_segments", "segment", "frf_points", "n_warnings")
+BOOL_COLUMNS = ("J_xx_identifiable", "J_yy_identifiable", "J_zz_identifiable")
+STR_COLUMNS = ("file", "content_hash", "format", "start_time", "torque_source", "handle_arm_source", "wrench_source",
+               "frf_axis", "frf_input", "warnings", "error", "settings", "settings_hash")
+
+
+# -- one flight ----------------------------------------------------------------------------------------------------
+
+
+def content_hash(path: str | Path) -> str:
+    """sha256 (hex) of a log's bytes; for a directory (a rosbag2 bag), of its files in sorted order, each file's
+    path relative to the directory followed by its bytes."""
+    p = Path(path)
+    h = hashlib.sha256()
+    files = sorted((f for f in p.rglob("*") if f.is_file()), key=lambda f: f.relative_to(p).as_posix()) \
+        if p.is_dir() else [p]
+    for f in files:
+        if p.is_dir():
+            h.update(f.relative_to(p).as_posix().encode() + b"\0")
+        with f.open("rb") as fh:
+            while chunk := fh.read(HASH_CHUNK):
+                h.update(chunk)
+    return h.hexdigest()
+
+
+def settings_of(profile: str, overrides: Sequence[str], topics: str | None) -> tuple[str, str]:
+    """What the rows of a flight depend on besides its content: a readable line and its hash (sha256 of the
+    resolved parameter set and the topic map's bytes), so that a re-run with other parameters recomputes."""
+    params = apply_overrides(load_profile(profile), overrides)
+    text = f"profile={profile}; set={','.join(overrides) or '-'}; topics={topics or '-'}"
+    h = hashlib.sha256(repr(params).encode())
+    if topics:
+        h.update(Path(topics).read_bytes())
+    return text, h.hexdigest()
+
+
+def _hash_entry(path: str) -> tuple[str | None, str | None]:
+    """(content hash, None), or (None, the error) when the file cannot be read."""
+    try:
+        return content_hash(path), None
+    except OSError as err:
+        return None, f"{path}: cannot read ({err.strerror or err})"
+
+
+def _num(x: Any) -> float:
+    """A report number as a float (None, i.e. not identified, is NaN)."""
+    return float("nan") if x is None else float(x)
+
+
+def _flatten_extra(prefix: str, obj: Any, out: dict[str, Any]) -> None:
+    """Scalars of a report item (nested dicts joined with ``_``, short lists indexed) into ``out``."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            _flatten_extra(f"{prefix}_{k}", v, out)
+    elif isinstance(obj, list | tuple):
+        if len(obj) <= 6:
+            for i, v in enumerate(obj):
+                _flatten_extra(f"{prefix}_{i}", v, out)
+    elif isinstance(obj, bool | str):
+        out[prefix] = obj
+    elif obj is None or isinstance(obj, int | float):
+        out[prefix] = _num(obj)
+    elif hasattr(obj, "__float__"):  # numpy scalars
+        out[prefix] = float(obj)
+
+
+def report_rows(rep: dict[str, Any]) -> list[dict[str, Any]]:
+    """The rows (one per mass segment) of an :func:`ident.cli.identify` report, without the file columns."""
+    segs = rep["mass_segments"]
+    fid = rep["frf"]["fidelity"]
+    band = fid.get("band_hz") or [None, None]
+    flight: dict[str, Any] = {
+        "n_segments": len(segs),
+        "handle_arm_m": _num(rep.get("handle_arm_m")), "handle_arm_source": rep.get("handle_arm_source"),
+        "wrench_source": rep.get("wrench_source"),
+        "frf_axis": rep["frf"].get("axis"), "frf_input": rep["frf"].get("input"),
+        "frf_band_lo_hz": _num(band[0]), "frf_band_hi_hz": _num(band[1]), "frf_points": int(fid.get("points", 0)),
+        **{f"frf_{k}": _num(fid.get(k)) for k in ("mag_dev_db_rms", "mag_dev_db_max", "phase_dev_deg_rms",
+                                                     "phase_dev_deg_max", "model_mag_dev_db_rms",
+                                                     "model_phase_dev_deg_rms")},
+        "warnings": "\n".join(rep.get("warnings", [])), "n_warnings": len(rep.get("warnings", [])),
+        "error": None,
+    }
+    known = {"mass_segments", "mass_methods", "com_offset_m", "com_offset_by_segment", "inertia",
+             "inertia_by_segment", "handle_arm_m", "handle_arm_source", "wrench_source", "frf", "warnings"}
+    for key, item in rep.items():  # report items this table does not know by name (e.g. rendered_admittance)
+        if key not in known:
+            _flatten_extra(key, item, flight)
+    rows = []
+    for i, seg in enumerate(segs):
+        row: dict[str, Any] = {"segment": i, "t_start_s": _num(seg["t_start_s"]), "t_end_s": _num(seg["t_end_s"]),
+                               "mass_kg": _num(seg["mass_kg"]), "mass_std_kg": _num(seg["mass_std_kg"])}
+        for route, per_seg in rep["mass_methods"].items():
+            row[f"mass_{route}_kg"] = _num(per_seg[i]["mass_kg"])
+            row[f"mass_{route}_std_kg"] = _num(per_seg[i]["mass_std_kg"])
+        com = rep["com_offset_by_segment"][i]
+        row["com_x_m"], row["com_y_m"] = _num(com[0]), _num(com[1])
+        inr = rep["inertia_by_segment"][i]
+        for j, ax in enumerate("xyz"):
+            row[f"J_{ax}{ax}_kgm2"] = _num(inr["J_diag"][j])
+            row[f"J_{ax}{ax}_std_kgm2"] = _num(inr["J_std"][j])
+            row[f"J_{ax}{ax}_identifiable"] = bool(inr["identifiable"][j])
+            row[f"excitation_snr_{ax}"] = _num(inr["excitation_snr"][j])
+        row["inertia_condition_number"] = _num(inr["condition_number"])
+        row["torque_source"] = inr["torque_source"]
+        rows.append({**row, **flight})
+    return rows
+
+
+def _error_text(err: BaseException, path: str) -> str:
+    if isinstance(err, PalletroneError):
+        text = str(err)
+        return text if path in text else f"{path}: {text}"
+    return f"{path}: internal error: {type(err).__name__}: {err}"
+
+
+def identify_file(path: str, topics: str | None = None, profile: str = "paper", overrides: Sequence[str] = (),
+                  *, content_hash_hex: str | None = None, debug: bool = False) -> list[dict[str, Any]]:
+    """The table rows of one flight: load ``path``, identify it, one row per mass segment.
+
+    Never raises for a bad file (or any failure of the identification): the flight's one row then has ``error``
+    set and empty quantities. ``content_hash_hex``: the file's :func:`content_hash` when already computed. With
+    ``debug`` an error row also carries the traceback under ``"traceback"`` (not a table column). Interrupts
+    (``KeyboardInterrupt``, ``SystemExit``) propagate.
+    """
+    base: dict[str, Any] = {"file": str(path), "content_hash": content_hash_hex, "format": None,
+                            "start_time": None, "duration_s": float("nan"), "settings": None, "settings_hash": None}
+    try:
+        base["settings"], base["settings_hash"] = settings_of(profile, overrides, topics)
+        if base["content_hash"] is None:
+            base["content_hash"] = content_hash(path)
+        base["format"] = detect(path)
+        log = load(path, topics)
+        t0, t1 = log.t_start_ns, log.t_end_ns
+        if t0 is not None and t1 is not None:
+            base["start_time"] = datetime.fromtimestamp(t0 / 1e9, UTC).isoformat()
+            base["duration_s"] = (t1 - t0) / 1e9
+        rows = report_rows(identify(log, apply_overrides(load_profile(profile), overrides)))
+        if not rows:
+            raise ValueError("the identification gave no mass segment")
+        return [{**base, **r} for r in rows]
+    except Exception as err:  # a bad file, or a failure on it: an error row, and the batch goes on
+        row = {**base, "n_segments": 0, "error": _error_text(err, str(path)), "warnings": "", "n_warnings": 0}
+        if debug:
+            row["traceback"] = traceback.format_exc()
+        return [row]
+
+
+# -- finding the logs ----------------------------------------------------------------------------------------------
+
+
+def _is_log(p: Path) -> bool:
+    """A log by its suffix (one of the formats palletrone_logs reads: a broken one gives an error row) or, without
+    such a suffix, by its content."""
+    if p.suffix.lower() in SUFFIX_FORMAT:
+        return True
+    try:
+        detect(p)
+    except PalletroneError:
+        return False
+    except OSError:
+        return True  # a log we cannot read: an error row says so
+    return True
+
+
+def find_logs(paths: Sequence[str | Path], exclude: Sequence[Path] = ()) -> list[Path]:
+    """Every log under ``paths``, sorted, each once: a file given by name is always one (an error row tells when it
+    is not readable); in directories, files with a log suffix (``palletrone_logs.readers.SUFFIX_FORMAT``) or a
+    content :func:`palletrone_logs.detect` recognises, and rosbag2 directories (one log each, not searched further);
+    hidden files and directories are skipped, and so are ``exclude``."""
+    skip = {p.resolve() for p in exclude}
+    found: dict[Path, Path] = {}
+
+    def add(p: Path) -> None:
+        r = p.resolve()
+        if r not in skip:
+            found.setdefault(r, p)
+
+    def walk(d: Path) -> None:
+        if (d / "metadata.yaml").is_file():
+            add(d)
+            return
+        try:
+            entries = sorted(d.iterdir())
+        except OSError:
+            return
+        for e in entries:
+            if e.name.startswith("."):
+                continue
+            if e.is_dir():
+                walk(e)
+            elif e.is_file() and _is_log(e):
+                add(e)
+
+    for raw in paths:
+        p = Path(raw)
+        if not p.exists():
+            raise LogNotFoundError(p, "no such file or directory")
+        if p.is_dir():
+            walk(p)
+        else:
+            add(p)
+    return sorted(found.values(), key=lambda q: str(q))
+
+
+# -- where the work runs -------------------------------------------------------------------------------------------
+
+
+class Runner:
+    """Runs ``fn(*args)`` for each of a list of argument tuples; yields (index, result) as they complete."""
+
+    def map(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
+        for i, args in enumerate(calls):
+            yield i, fn(*args)
+
+    def close(self, cancel: bool = False) -> None:
+        pass
+
+
+BLAS_THREADS_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def one_blas_thread() -> Iterator[None]:
+    """Processes started inside get one BLAS thread each (unless the user set these variables): with one worker
+    per core, BLAS threads of their own only compete for the same cores (what Dask's nanny does for its workers)."""
+    saved = {k: os.environ.get(k) for k in BLAS_THREADS_ENV}
+    for k in BLAS_THREADS_ENV:
+        os.environ.setdefault(k, "1")
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+class PoolRunner(Runner):
+    """Local worker processes, started from a fork server that imports this module once (no thread of this process
+    is forked, and each worker need not import numpy, scipy and pandas again), with one BLAS thread each."""
+
+    def __init__(self, jobs: int) -> None:
+        ctx: Any = multiprocessing.get_context()
+        if "forkserver" in multiprocessing.get_all_start_methods():
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload(["ident.batch", "ident.mass", "ident.inertia", "ident.frf"])
+        self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
+        with one_blas_thread():  # the fork server (and so every worker) starts with these variables
+            list(self.pool.map(int, range(jobs)))
+
+    def map(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
+        futures = {self.pool.submit(fn, *args): i for i, args in enumerate(calls)}
+        for f in cf.as_completed(futures):
+            yield futures[f], _outcome(f.result)
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel:  # interrupted: do not wait for the flights in progress
+            procs = list((getattr(self.pool, "_processes", None) or {}).values())
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            for proc in procs:
+                proc.terminate()
+        self.pool.shutdown(wait=True)
+
+
+class DaskRunner(Runner):
+    """An existing Dask distributed cluster (``distributed.Client(address)``)."""
+
+    def __init__(self, address: str) -> None:
+        import distributed  # untyped: used through Any
+
+        self._dd: Any = distributed
+        self._pending: list[Any] = []
+        try:
+            self.client: Any = self._dd.Client(address, timeout="10s")
+        except (OSError, TimeoutError, ValueError) as err:
+            raise SchedulerError(f"cannot reach the Dask scheduler at {address}: {err}") from err
+
+    def map(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
+        futures = [self.client.submit(fn, *args, pure=False) for args in calls]
+        self._pending = futures
+        index = {f.key: i for i, f in enumerate(futures)}
+        for f in self._dd.as_completed(futures):
+            yield index[f.key], _outcome(f.result)
+
+    def close(self, cancel: bool = False) -> None:
+        if cancel and self._pending:
+            with contextlib.suppress(Exception):  # the cluster may be gone already
+                self.client.cancel(self._pending)
+        self.client.close()
+
+
+def _outcome(result: Callable[[], Any]) -> Any:
+    """A task's result, or the exception it ended with (a worker that died, a lost cluster worker): the flight
+    becomes an error row. Interrupts propagate."""
+    try:
+        return result()
+    except Exception as err:
+        return err
+
+
+class BatchUsageError(PalletroneError, ValueError):
+    """The command cannot run as given (no logs, a bad option value)."""
+
+
+class SchedulerError(PalletroneError, ConnectionError):
+    """The Dask scheduler given with ``--dask-scheduler`` cannot be reached."""
+
+
+# -- the table -----------------------------------------------------------------------------------------------------
+
+
+def to_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
+    """Rows in the table's column order and types, sorted by file and segment."""
+    df = pd.DataFrame(rows)
+    for c in COLUMNS:
+        if c not in df:
+            df[c] = None
+    df = df[COLUMNS + sorted(c for c in df.columns if c not in COLUMNS and c != "traceback")]
+    for c in COLUMNS:
+        if c in INT_COLUMNS:
+            df[c] = pd.to_numeric(df[c]).astype("Int64")
+        elif c in BOOL_COLUMNS:
+            df[c] = df[c].astype("boolean")
+        elif c in STR_COLUMNS:
+            df[c] = df[c].astype("string")
+        else:
+            df[c] = pd.to_numeric(df[c]).astype(float)
+    return df.sort_values(["file", "segment"], na_position="first", kind="stable").reset_index(drop=True)
+
+
+def read_previous(out: Path) -> pd.DataFrame | None:
+    """The table of an earlier run at ``out`` (None when there is none); an unusable file is an error."""
+    if not out.exists():
+        return None
+    try:
+        df = pd.read_parquet(out)
+    except Exception as err:
+        raise OutputError(out, f"exists but is not a readable table ({type(err).__name__}); remove it or use "
+                               "--force to replace it") from err
+    missing = {"file", "content_hash", "error", "settings_hash", "segment"} - set(df.columns)
+    if missing:
+        raise OutputError(out, f"exists but is not a batch table (no {', '.join(sorted(missing))}); remove it or "
+                               "use --force to replace it")
+    return df
+
+
+def trend_path(out: Path) -> Path:
+    """``results.parquet`` -> ``results.trend.png`` beside it."""
+    return out.with_name(out.stem + ".trend.png")
+
+
+def _flight_order(df: pd.DataFrame) -> list[str]:
+    first = df.drop_duplicates("file").copy()
+    first["_t"] = first["start_time"].fillna("")
+    return list(first.sort_values(["_t", "file"], kind="stable")["file"])
+
+
+def plot_trend(df: pd.DataFrame, png: Path) -> None:
+    """Mass per segment (± std), CoM offset, diag(J) (± std, identifiable axes only) and the pHRI fidelity figure
+    across the flights of ``df`` (by start time, then file), failed flights shaded, as a PNG at ``png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import numpy as np
+    from matplotlib.figure import Figure
+
+    files = _flight_order(df)
+    pos = {f: i for i, f in enumerate(files)}
+    failed = df["error"].notna().to_numpy(dtype=bool)
+    ok = df[~failed]
+    bad_files = sorted(set(df.loc[failed, "file"]), key=pos.__getitem__)
+    n = max(1, len(files))
+    seg = ok["segment"].to_numpy(dtype=float, na_value=0.0)
+    n_seg = int(seg.max()) + 1 if len(seg) else 0
+    # flights along x; a flight's segments side by side around it
+    x = ok["file"].map(pos).to_numpy(dtype=float) + (0.0 if n_seg <= 1 else (seg - (n_seg - 1) / 2) * 0.3 / (n_seg - 1))
+
+    def col(name: str) -> Any:
+        return ok[name].to_numpy(dtype=float, na_value=np.nan)
+
+    fig = Figure(figsize=(min(40.0, max(10.0, 4.0 + 0.35 * n)), 9.0))
+    # fixed margins (a layout engine would draw the figure twice): room below for the rotated file names
+    fig.subplots_adjust(left=0.07, right=0.91, top=0.92, bottom=0.2, wspace=0.35, hspace=0.15)
+    ax_m, ax_c, ax_j, ax_f = fig.subplots(2, 2, sharex=True).ravel()
+    for s in range(n_seg):
+        m = seg == s
+        ax_m.errorbar(x[m], col("mass_kg")[m], yerr=np.nan_to_num(col("mass_std_kg")[m]), fmt="o", capsize=3,
+                      label=f"segment {s}")
+    ax_m.set(ylabel="mass (kg)", title="mass per segment (± 1 std)")
+    ax_c.plot(x, col("com_x_m") * 100, "o", label="x")
+    ax_c.plot(x, col("com_y_m") * 100, "^", label="y")
+    ax_c.set(ylabel="CoM offset (cm)", title="centre-of-mass offset per segment")
+    for j, a in enumerate("xyz"):
+        ax_j.errorbar(x + (j - 1) * 0.08, col(f"J_{a}{a}_kgm2"), yerr=np.nan_to_num(col(f"J_{a}{a}_std_kgm2")),
+                      fmt="s", capsize=3, label=f"J_{a}{a}")
+    ax_j.set(ylabel="inertia (kg·m²)", title="diag(J) (± 1 std), identifiable axes only")
+    first = ok.drop_duplicates("file")
+    xf = first["file"].map(pos).to_numpy(dtype=float)
+    ax_f.plot(xf, first["frf_mag_dev_db_rms"].to_numpy(dtype=float), "o", label="magnitude (dB RMS)")
+    ax_p = ax_f.twinx()
+    ax_p.plot(xf, first["frf_phase_dev_deg_rms"].to_numpy(dtype=float), "^", color="tab:orange",
+              label="phase (deg RMS)")
+    ax_f.set(ylabel="magnitude deviation (dB RMS)", title="pHRI fidelity: felt vs nominal Eq. (11)")
+    if not np.isfinite(first["frf_mag_dev_db_rms"].to_numpy(dtype=float)).any():
+        ax_f.text(0.5, 0.5, "no flight with a coherent band\n(not enough excitation)", ha="center", va="center",
+                  transform=ax_f.transAxes, color="0.4")
+    ax_p.set_ylabel("phase deviation (deg RMS)")
+    step = max(1, math.ceil(n / 40))
+    for ax in (ax_m, ax_c, ax_j, ax_f):
+        for f in bad_files:
+            ax.axvspan(pos[f] - 0.4, pos[f] + 0.4, color="tab:red", alpha=0.15, lw=0)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize="small", loc="upper left")
+        ax.grid(True, alpha=0.3)
+        ax.set_xlim(-0.6, n - 0.4)
+    ax_p.legend(fontsize="small", loc="upper right")
+    for ax in (ax_j, ax_f):
+        ax.set_xticks(range(0, len(files), step))
+        ax.set_xticklabels([Path(f).name for f in files[::step]], rotation=60, ha="right", fontsize="small")
+    fig.suptitle(f"{len(files)} flight(s), {len(bad_files)} failed (shaded red)")
+    fig.savefig(png, format="png", dpi=90)
+
+
+# -- the command ---------------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Summary:
+    found: int = 0
+    done: int = 0
+    skipped: int = 0
+    failed: int = 0
+    rows: int = 0
+
+    def line(self, out: Path, png: Path) -> str:
+        return (f"{self.found} flight(s): {self.done} identified, {self.skipped} skipped (already in {out.name}), "
+                f"{self.failed} failed; {self.rows} row(s) in {out}, trend plot {png}")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog=PROG, description="Identify every flight under PATHs into one table (one row "
+                                                       "per flight and mass segment) with a trend plot beside it.")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="log files or directories (searched recursively)")
+    p.add_argument("-o", "--output", required=True, metavar="OUT.parquet", help="the table (Parquet)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=int, metavar="N", help="local worker processes (default 1: this process; "
+                                                             "0: one per CPU)")
+    where.add_argument("--dask-scheduler", metavar="ADDRESS", help="run on an existing Dask cluster, e.g. "
+                                                                   "tcp://10.0.0.5:8786")
+    p.add_argument("--force", action="store_true", help="recompute flights already in the output")
+    p.add_argument("--topics", metavar="FILE", help="TOML topic map (for every log)")
+    p.add_argument("--profile", default="paper", help="parameter profile (the controller's nominal values)")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    clikit.add_debug(p)
+    return p
+
+
+def _check_output(out: Path) -> None:
+    if out.suffix.lower() != ".parquet":
+        raise OutputError(out, "the table is written as Parquet: give a .parquet name")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise OutputError(out, f"output directory {parent} does not exist")
+    if out.is_dir():
+        raise OutputError(out, "is a directory")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(out, f"output directory {parent} is not writable")
+
+
+def run_batch(args: argparse.Namespace) -> int:
+    """The command (see the module docstring); returns the exit status."""
+    from tqdm import tqdm
+
+    out = Path(args.output)
+    png = trend_path(out)
+    _check_output(out)
+    overrides = list(args.set or [])
+    # files the workers read by name: absolute, so that workers in another directory (Dask) find them
+    if args.topics:
+        load_topic_map(args.topics)  # a bad map is a usage error, not one error row per flight
+        args.topics = str(Path(args.topics).resolve())
+    if Path(args.profile).is_file():
+        args.profile = str(Path(args.profile).resolve())
+    settings, settings_hash = settings_of(args.profile, overrides, args.topics)  # bad --profile / --set: exit 2
+    if args.jobs is not None and args.jobs < 0:
+        raise BatchUsageError(f"--jobs must be >= 0 (0: one per CPU), got {args.jobs}")
+    previous = None if args.force else read_previous(out)
+    logs = [str(p.resolve()) for p in find_logs(args.paths, exclude=[out, png])]
+    if not logs:
+        raise BatchUsageError(f"no logs found under {', '.join(map(str, args.paths))}")
+    summary = Summary(found=len(logs))
+    runner = make_runner(args, len(logs))
+    new_rows: list[dict[str, Any]] = []
+    skipped: dict[str, str] = {}
+
+    def error_row(path: str, h: str | None, err: str) -> dict[str, Any]:
+        return {"file": path, "content_hash": h, "n_segments": 0, "error": err, "warnings": "", "n_warnings": 0,
+                "settings": settings, "settings_hash": settings_hash}
+
+    try:
+        done: set[str] = set()
+        if previous is not None:
+            ok = previous["error"].isna() & (previous["settings_hash"] == settings_hash)
+            done = set(previous.loc[ok, "content_hash"].dropna())
+        hashes: list[Any] = [(None, None)] * len(logs)
+        if done:  # something to skip: hash first (else each flight's task hashes its file, in parallel with others)
+            with tqdm(total=len(logs), desc="hashing", unit="log", file=sys.stderr, leave=False) as bar:
+                for i, res in runner.map(_hash_entry, [(p,) for p in logs]):
+                    hashes[i] = res if isinstance(res, tuple) else (None, f"{logs[i]}: {type(res).__name__}: {res}")
+                    bar.update()
+        calls: list[tuple[Any, ...]] = []
+        for path, (h, err) in zip(logs, hashes, strict=True):
+            if err is not None:
+                new_rows.append(error_row(path, None, err))
+                summary.failed += 1
+            elif h in done:
+                skipped[path] = h
+                summary.skipped += 1
+            else:
+                calls.append((path, args.topics, args.profile, overrides, h, bool(args.debug)))
+        with tqdm(total=len(calls), desc="identifying", unit="flight", file=sys.stderr) as bar:
+            for i, rows in runner.map(_identify_call, calls):
+                if isinstance(rows, BaseException):  # the worker itself failed (died, lost)
+                    rows = [error_row(calls[i][0], calls[i][4], f"{calls[i][0]}: worker failed: "
+                                                                f"{type(rows).__name__}: {rows}")]
+                new_rows.extend(rows)
+                if rows[0].get("error"):
+                    summary.failed += 1
+                    bar.set_postfix(failed=summary.failed)
+                    if "traceback" in rows[0]:
+                        tqdm.write(rows[0]["traceback"], file=sys.stderr)
+                else:
+                    summary.done += 1
+                bar.update()
+    except KeyboardInterrupt:
+        runner.close(cancel=True)
+        print(f"{PROG}: interrupted after {summary.done + summary.failed} flight(s); nothing written, {out} is as "
+              "it was", file=sys.stderr)
+        return 130
+    except BaseException:
+        runner.close(cancel=True)
+        raise
+    runner.close()
+    table = to_frame(merge_rows(previous, new_rows, set(logs), skipped))
+    summary.rows = len(table)
+    # both files from temporary names, renamed into place only when both are complete
+    with atomic_path(out) as tmp_table, atomic_path(png) as tmp_png:
+        table.to_parquet(tmp_table, index=False)
+        plot_trend(table, tmp_png)
+    for r in new_rows:
+        if r.get("error"):
+            print(f"{PROG}: failed: {r['error']}", file=sys.stderr)
+    print(summary.line(out, png))
+    return clikit.EXIT_OK
+
+
+def make_runner(args: argparse.Namespace, n_logs: int) -> Runner:
+    """Where the flights run: ``--dask-scheduler``, else ``--jobs`` local processes, else this process."""
+    if args.dask_scheduler:
+        return DaskRunner(args.dask_scheduler)
+    jobs = (os.cpu_count() or 1) if args.jobs == 0 else (args.jobs or 1)
+    return PoolRunner(min(jobs, n_logs)) if jobs > 1 and n_logs > 1 else Runner()
+
+
+def merge_rows(previous: pd.DataFrame | None, new_rows: list[dict[str, Any]], files: set[str],
+               skipped: dict[str, str]) -> list[dict[str, Any]]:
+    """The rows of the new table: this run's; for each skipped flight (``skipped``: path -> content hash), the
+    earlier rows of its content under its current path; and the earlier rows of flights this run did not look at,
+    unless they were recomputed or found under another path and their file is gone (moved)."""
+    if previous is None:
+        return list(new_rows)
+    prev = [{str(k): (None if v is pd.NA else v) for k, v in r.items()} for r in previous.to_dict("records")]
+    by_hash: dict[str, list[dict[str, Any]]] = {}
+    for r in prev:
+        if r["error"] is None and r["content_hash"] is not None:
+            group = by_hash.setdefault(r["content_hash"], [])
+            if not group or group[0]["file"] == r["file"]:  # one file's rows per content
+                group.append(r)
+    carried = [{**r, "file": path} for path, h in skipped.items() for r in by_hash.get(h, [])]
+    seen = ({r.get("content_hash") for r in new_rows} | set(skipped.values())) - {None}
+    kept = [r for r in prev if r["file"] not in files
+            and (r["content_hash"] not in seen or Path(str(r["file"])).exists())]
+    return kept + carried + list(new_rows)
+
+
+def _identify_call(path: str, topics: str | None, profile: str, overrides: list[str], h: str | None,
+                   debug: bool) -> list[dict[str, Any]]:
+    return identify_file(path, topics, profile, overrides, content_hash_hex=h, debug=debug)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return clikit.run(PROG, build_parser(), run_batch, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
