@@ -282,11 +282,17 @@ def find_logs(paths: Sequence[str | Path], exclude: Sequence[Path] = ()) -> list
 
 
 class Runner:
-    """Runs ``fn(*args)`` for each of a list of argument tuples; yields (index, result) as they complete."""
+    """Runs ``fn(*args)`` for each of a list of argument tuples in this process, with one BLAS thread (as every
+    worker process has: identification's small matrix products gain nothing from BLAS threads — measured on a
+    10-minute flight, the same 1.0 s wall, 1.0 instead of 1.7 CPU-s); yields (index, result) as they complete."""
 
     def map(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
+        from threadpoolctl import threadpool_limits
+
         for i, args in enumerate(calls):
-            yield i, fn(*args)
+            with threadpool_limits(limits=1, user_api="blas"):
+                result = fn(*args)
+            yield i, result
 
     def close(self, cancel: bool = False) -> None:
         pass
@@ -312,17 +318,34 @@ def one_blas_thread() -> Iterator[None]:
                 os.environ[k] = v
 
 
+PRELOAD = ("ident.cli", "ident.mass", "ident.inertia", "ident.frf", "ident.admittance", "replay.estimate",
+           "palletrone_logs.readers", "palletrone_logs.sources", "palletrone_logs.sources_native",
+           "palletrone_logs.tabular")
+"""What :func:`identify_file` imports: imported here before the workers are forked, so none imports it again."""
+
+
+def _worker_init() -> None:
+    """Each worker: one BLAS thread (with one worker per core, BLAS threads only compete for the same cores)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=1, user_api="blas")
+
+
 class PoolRunner(Runner):
-    """Local worker processes, started from a fork server that imports this module once (no thread of this process
-    is forked, and each worker need not import numpy, scipy and pandas again), with one BLAS thread each."""
+    """Local worker processes. On Linux they are forked from this process after it has imported what the flights
+    need (:data:`PRELOAD`; a fork server instead imports numpy, scipy, pandas and the project once more, ~1 s
+    before the first flight starts: 8 ten-minute flights on 2 cores ran 1.57x faster than ``--jobs 1`` that way,
+    1.64-1.68x forked); elsewhere they are spawned. One BLAS thread each."""
 
     def __init__(self, jobs: int) -> None:
-        ctx: Any = multiprocessing.get_context()
-        if "forkserver" in multiprocessing.get_all_start_methods():
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload(["ident.batch", "ident.mass", "ident.inertia", "ident.frf"])
-        self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx)
-        with one_blas_thread():  # the fork server (and so every worker) starts with these variables
+        import importlib
+
+        methods = multiprocessing.get_all_start_methods()
+        ctx: Any = multiprocessing.get_context("fork" if "fork" in methods else None)
+        for name in PRELOAD:
+            importlib.import_module(name)
+        self.pool = cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init)
+        with one_blas_thread():  # spawned workers (not forked) start with these variables
             list(self.pool.map(int, range(jobs)))
 
     def map(self, fn: Callable[..., Any], calls: Sequence[tuple[Any, ...]]) -> Iterator[tuple[int, Any]]:
