@@ -101,7 +101,9 @@ def format_report(path: Path, rep: dict[str, Any]) -> str:
     lines.append(f"  handle arm x_h - x_c: {'-' if arm is None else f'{arm:.3f} m'} ({rep['handle_arm_source']})")
     for i, inr in enumerate(rep["inertia_by_segment"]):
         js = ", ".join("not identifiable" if j is None else _f(j) for j in inr["J_diag"])
-        lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m² (torque from {inr['torque_source']})")
+        cz = inr.get("com_z_m")
+        height = "" if cz is None else f"; CoM height {cz:+.3f} m fitted with J"
+        lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m² (torque from {inr['torque_source']}{height})")
     fid = rep["frf"]["fidelity"]
     if fid.get("points"):
         lines.append(f"  pHRI fidelity (x, {fid['band_hz'][0]:.2f}-{fid['band_hz'][1]:.2f} Hz, coherence >= 0.8): "

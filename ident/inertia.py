@@ -4,7 +4,9 @@
 ``actuators``, else of ``wrench_cmd``), moved from the body origin to the CoM (``T_o - p_c x F_p``), plus the human's
 when the log has ``human_wrench_truth`` (its torque is about the CoM). Without truth only contact-free samples are
 used. The angular acceleration is a Savitzky–Golay derivative of the gyro; the gyroscopic term uses the previous
-estimate (one refinement). Per axis: ``J_i = sum(T_i a_i) / sum(a_i^2)`` with a block-bootstrap standard error.
+estimate (one refinement). Per axis: ``J_i = sum(T_i a_i) / sum(a_i^2)`` with a block-bootstrap standard error; J_xx
+and J_yy are fitted together with the CoM height when the actuators' horizontal force makes it identifiable (the
+static torques give only the CoM's x and y).
 
 An axis is *identifiable* only when its angular acceleration stands clearly above the derivative's noise
 (``excitation_snr >= 5``) and the three regressors are not nearly collinear (condition number of their Gram matrix
@@ -41,11 +43,12 @@ class InertiaResult:
     condition_number: float
     torque_source: str
     segment: tuple[float, float]  # s, the mass segment used
+    com_z_m: float | None = None  # m body FRD, the CoM height fitted with J_xx, J_yy (None: not identifiable)
 
     def to_json(self) -> dict[str, Any]:
         return {"J_diag": self.J_diag, "J_std": self.J_std, "identifiable": self.identifiable,
                 "excitation_snr": self.excitation_snr, "condition_number": self.condition_number,
-                "torque_source": self.torque_source, "segment_s": list(self.segment)}
+                "torque_source": self.torque_source, "segment_s": list(self.segment), "com_z_m": self.com_z_m}
 
 
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
@@ -96,23 +99,72 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
     idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
     A = alpha[idx]
     T = torque[idx]
+    F = _force_sources(log, params, s)[idx]  # actuators' force, body FRD: what a CoM height turns into roll/pitch
     J0 = np.asarray(params.nominal.inertia, dtype=float)
+    block = round(0.5 / s.dt)
+    com_z: float | None = None
     for _ in range(2):  # gyroscopic term W x J W with the current estimate
         w = s.gyro[idx]
         T_eff = T - np.cross(w, w * J0)
         J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(float(A[:, i] @ A[:, i]), 1e-30)) for i in range(3)])
+        std = _bootstrap_std(A, T_eff, block)
+        joint = _with_com_height(A, T_eff, F, block)
+        if joint is not None:  # the CoM height is identifiable: J_xx, J_yy fitted with it
+            (J_est[0], J_est[1], com_z), std_xy = joint
+            std[:2] = std_xy
         J0 = np.where(np.isfinite(J_est) & (J_est > 0), J_est, J0)
     snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
     G = A.T @ A if len(idx) else np.eye(3)
     cond = float(np.linalg.cond(G / np.maximum(np.diag(G), 1e-30)[:, None])) if len(idx) else float("inf")
-    std = _bootstrap_std(A, T_eff, round(0.5 / s.dt))
     ident = [bool(snr[i] >= SNR_MIN and cond <= COND_MAX and np.isfinite(J_est[i]) and J_est[i] > 0)
              for i in range(3)]
     return InertiaResult(
         [float(J_est[i]) if ident[i] else None for i in range(3)],
         [float(std[i]) if ident[i] else None for i in range(3)],
-        ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s),
+        ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s), com_z,
     )
+
+
+def _force_sources(log: FlightLog, params: Params, s: FlightSignals) -> FloatArray:
+    """The actuators' force (N, 3) N body FRD on the IMU stamps (of the same wrench as :func:`_torque`)."""
+    w, _, _ = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
+    out: FloatArray = w[:, :3]
+    return out
+
+
+def _with_com_height(A: FloatArray, T: FloatArray, F: FloatArray, block: int,
+                     draws: int = 200) -> tuple[tuple[float, float, float], FloatArray] | None:
+    """J_xx, J_yy and the CoM height c_z fitted together, or None when c_z is not identifiable.
+
+    The torque about the CoM is ``T_o - p_c x F_p``, Eq. (2); with the CoM's x, y known (static torques) and its
+    height c_z not, the roll and pitch torques miss ``+c_z F_y`` and ``-c_z F_x``:
+    ``J_xx a_x = T_x + c_z F_y``, ``J_yy a_y = T_y - c_z F_x`` (Eq. 1). Cargo on the top surface raises the CoM by
+    several cm; ignoring it biased J_xx, J_yy by ~10 %. ``A``, ``T``: (N, 3) rad/s², N·m body FRD (T about the
+    assumed CoM, gyroscopic term removed); ``F``: (N, 3) N body FRD. Standard errors by block bootstrap."""
+    n = len(A)
+    if n < 4 * block or block < 1:
+        return None
+    z = np.zeros(n)
+    X = np.concatenate([np.column_stack([A[:, 0], z, -F[:, 1]]), np.column_stack([z, A[:, 1], F[:, 0]])])
+    y = np.concatenate([T[:, 0], T[:, 1]])
+    G = X.T @ X
+    scale = np.sqrt(np.maximum(np.diag(G), 1e-30))
+    if not np.linalg.cond(G / np.outer(scale, scale)) <= COND_MAX:
+        return None
+    theta = np.linalg.solve(G, X.T @ y)
+    # block bootstrap of the normal equations (both axes' rows of a block travel together)
+    nb = n // block
+    Xb = np.concatenate([X[: nb * block].reshape(nb, block, 3), X[n : n + nb * block].reshape(nb, block, 3)], axis=1)
+    yb = np.concatenate([y[: nb * block].reshape(nb, block), y[n : n + nb * block].reshape(nb, block)], axis=1)
+    Gb = np.einsum("bki,bkj->bij", Xb, Xb)
+    rb = np.einsum("bki,bk->bi", Xb, yb)
+    picks = np.random.default_rng(0).integers(0, nb, (draws, nb))  # deterministic report
+    est = np.linalg.solve(Gb[picks].sum(axis=1), rb[picks].sum(axis=1)[..., None])[..., 0]
+    std: FloatArray = np.std(est, axis=0)[:2]
+    # c_z must be resolved well enough to be worth it: else the plain per-axis fit
+    if not (np.isfinite(theta).all() and np.std(est[:, 2]) < 0.05):
+        return None
+    return (float(theta[0]), float(theta[1]), float(theta[2])), std
 
 
 def _angular_acceleration(s: FlightSignals, win: int) -> tuple[FloatArray, FloatArray]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ident.cli import main
@@ -29,6 +30,25 @@ def test_inertia_recovered_with_excitation() -> None:
     assert res.identifiable == [True, True, True]
     assert res.J_diag == pytest.approx([J_VEHICLE] * 3, rel=0.10)  # issue 4: J diag within 10 %
     assert all(s is not None and s < 0.05 for s in res.J_std)
+
+
+def test_inertia_with_cargo_and_the_com_height() -> None:
+    """The cargo segment of ident-excitation: 2.93 kg placed at body (0.1, 0.05, -0.25) m on the 7.635 kg vehicle
+    (sample_logs/README.md). Truth by the parallel-axis theorem about the new CoM; the CoM height is fitted with
+    J_xx, J_yy (ignoring it biased them by ~10 %)."""
+    m_v, m_c, r = 7.635, 2.93, np.array([0.1, 0.05, -0.25])
+    c = m_c * r / (m_v + m_c)
+
+    def shift(d: np.ndarray) -> np.ndarray:  # parallel-axis term |d|² I - d dᵀ
+        return np.dot(d, d) * np.eye(3) - np.outer(d, d)
+
+    J_true = np.diag(J_VEHICLE * np.eye(3) + m_v * shift(-c) + m_c * shift(r - c))  # ~(0.596, 0.612, 0.485)
+    res = _inertia(load(sample_path("ident-excitation.mcap")), 1)
+    assert res.identifiable == [True, True, True]
+    assert res.J_diag == pytest.approx(J_true, rel=0.05)  # measured -2.6 %, -0.8 %, -1.5 %
+    assert res.com_z_m == pytest.approx(c[2], abs=0.015)  # -6.9 cm; measured -7.7 cm
+    bare = _inertia(load(sample_path("ident-excitation.mcap")), 0)
+    assert bare.com_z_m == pytest.approx(0.0, abs=0.01)
 
 
 def test_inertia_not_identifiable_without_excitation() -> None:
