@@ -183,6 +183,7 @@ class MassResult:
     per_sample_bins: FloatArray  # (M,) kg, 50 ms means of the per-sample mass
     bin_t_s: FloatArray
     warnings: list[str]
+    handle_arm_dob_m: float | None = None  # from the flight's own signals (= handle_arm_m without truth)
 
     def to_json(self) -> dict[str, Any]:
         """``mass_segments``; ``mass_methods``: route -> per segment; ``com_offset_m``: [x, y] of the last segment
@@ -196,6 +197,7 @@ class MassResult:
             "com_offset_m": self.segments[-1].com_offset_m if self.segments else None,
             "com_offset_by_segment": [s.com_offset_m for s in self.segments],
             "handle_arm_m": self.handle_arm_m,
+            "handle_arm_dob_m": self.handle_arm_dob_m,
         }
 
 
@@ -359,8 +361,8 @@ def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = No
                                 com, float(len(q) / max(1, len(inner)))))
     with np.errstate(divide="ignore", invalid="ignore"):
         rls = rls_mass(fz, Fz + fho_z_all, lam=1.0 - s.dt / 1.0, m0=m_bar)
-    arm, arm_src = handle_arm(log, s, edges, params)
-    return MassResult(segments, arm, arm_src, rls, mb, tb, warnings)
+    arm, arm_src, arm_dob = handle_arm(log, s, segments, params)
+    return MassResult(segments, arm, arm_src, rls, mb, tb, warnings, arm_dob)
 
 
 def _split_in(y: FloatArray, lo: int, hi: int) -> int:
@@ -376,20 +378,71 @@ def _split_in(y: FloatArray, lo: int, hi: int) -> int:
     return lo + int(k[int(np.argmin(cost))])
 
 
-def handle_arm(log: FlightLog, s: FlightSignals, edges: list[int], params: Params) -> tuple[float | None, str]:
-    """``x_h - x_c`` from how the pitch torque follows vertical pushes: per segment, ``e_t,y`` against the vertical
-    human force seen by the force DOB (``e_f,z`` minus its static cargo part), slope = ``-(x_h - x_c)`` (Eq. 3)."""
-    xs, ys = [], []
-    for a, b in itertools.pairwise(edges):
-        ef = s.e_f[a:b, 2] - np.median(s.e_f[a:b, 2])
-        et = s.e_t[a:b, 1] - np.median(s.e_t[a:b, 1])
-        xs.append(ef)
-        ys.append(et)
-    x, y = np.concatenate(xs), np.concatenate(ys)
-    push = np.abs(x) > 3.0  # a vertical push of more than 3 N
-    if push.sum() * s.dt < 0.5:
-        if "human_wrench_truth" in log:
-            return float(params.vehicle.handle[0] - params.vehicle.com[0]), "truth (no vertical pushes to fit)"
-        return None, "not identifiable: no vertical pushes"
-    slope = float(x[push] @ y[push] / (x[push] @ x[push]))
-    return -slope, "fit of e_t,y against vertical pushes"
+def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
+               params: Params) -> tuple[float | None, str, float | None]:
+    """``x_h - x_c``: ``(arm, source, arm from the DOB signals)``.
+
+    Eq. (2)-(3): a push at the handle pitches the vehicle by ``(z_h - z_c) f_x - (x_h - x_c) f_z`` (body FRD, about
+    the CoM). From the flight's own signals: per mass segment, the human force is what the vertical and forward
+    dynamics do not explain with the segment's identified mass, ``H = m f_imu - F_p`` (Eq. 1-2; the force DOB's
+    ``e_f`` would scale it by m̄/m and add (m̄/m - 1) F_p when cargo is on board; ``F_p`` from the measured
+    ``actuators`` when logged, else the applied command, whose motor lag then shows in H), and ``e_t,y`` is fitted
+    on its z
+    and x parts over the samples with a vertical push (> 3 N), the force through the torque DOB's Q_r^p as the torque
+    went, both low-passed at 2 Hz with their medians removed.
+    When the log has ``human_wrench_truth``, its pitch torque fitted on its own forces gives the arm exactly, and
+    that is the one reported (the DOB route beside it)."""
+    from scipy.signal import butter, lfilter, sosfiltfilt
+
+    from replay.blocks.lti import discretize, lowpass_tf
+
+    sos = butter(2, 2.0, fs=1.0 / s.dt, output="sos")
+    qp = params.dob.rotational.pitch  # e_t,y is Q_r^p of the torque (Fig. 3b): the force goes through the same Q
+    qb, qa = discretize([lowpass_tf(qp.cutoff, qp.order, qp.damping)[0]], lowpass_tf(qp.cutoff, qp.order,
+                                                                                        qp.damping)[1],
+                        s.dt, params.loop.discretization)
+    force = s.applied[:, :3]
+    if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):  # measured: no actuator lag in H
+        from replay.blocks.allocation import Allocator
+        from replay.estimate import hold
+
+        act = log["actuators"]
+        w = Allocator.from_geometry(params.vehicle.rotors).forward(
+            act.columns(*(f"thrust_{i}" for i in range(1, 5))), act.columns(*(f"servo_{i}" for i in range(1, 5))))
+        force = hold(np.asarray(act.t_ns), w[:, :3], s.t_ns)
+    X_all, y_all = [], []
+    for seg in segments:
+        a = int(np.searchsorted(s.t_s, seg.t_start_s))
+        b = int(np.searchsorted(s.t_s, seg.t_end_s, side="right"))
+        if b - a < 50 or not np.isfinite(seg.mass_kg):
+            continue
+        h = seg.mass_kg * s.f_imu[a:b] - force[a:b]  # Eq. (1)-(2): m f = F_p + H
+        h = lfilter(qb[0], qa, h - h[0], axis=0) + h[0]  # Q_r^p, as the torque DOB sees it
+        h = sosfiltfilt(sos, h, axis=0)
+        et = sosfiltfilt(sos, s.e_t[a:b, 1])
+        X_all.append(h[:, [2, 0]] - np.median(h[:, [2, 0]], axis=0))
+        y_all.append(et - np.median(et))
+    arm_dob: float | None = None
+    if X_all:
+        X, y = np.concatenate(X_all), np.concatenate(y_all)
+        push = np.abs(X[:, 0]) > 3.0  # a vertical push of more than 3 N
+        if push.sum() * s.dt >= 0.5:
+            G = X[push].T @ X[push]
+            scale = np.sqrt(np.maximum(np.diag(G), 1e-30))
+            if np.linalg.cond(G / np.outer(scale, scale)) <= 1e3:
+                arm_dob = -float(np.linalg.solve(G, X[push].T @ y[push])[0])
+            else:  # no forward force to tell apart
+                arm_dob = -float(X[push, 0] @ y[push] / (X[push, 0] @ X[push, 0]))
+    if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx", "fz", "ty"):
+        hw = log["human_wrench_truth"]
+        f, ty = hw.columns("fz", "fx"), hw["ty"]
+        push = np.abs(f[:, 0]) > 3.0
+        if push.sum() >= 10:
+            coef, *_ = np.linalg.lstsq(f[push], ty[push], rcond=None)
+            return -float(coef[0]), "human_wrench_truth (its pitch torque against its vertical and forward force)", \
+                arm_dob
+        return (float(params.vehicle.handle[0] - params.vehicle.com[0]), "truth (no vertical pushes to fit)",
+                arm_dob)
+    if arm_dob is None:
+        return None, "not identifiable: no vertical pushes", None
+    return arm_dob, "fit of e_t,y against the vertical and forward human force", arm_dob

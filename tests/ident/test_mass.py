@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from ident.mass import change_points, identify_mass, rls_mass
-from palletrone_logs import load
+from palletrone_logs import FlightLog, load
 from palletrone_logs.samples import sample_path
 from replay.params import load_profile
 
@@ -63,3 +63,19 @@ def test_cargo_event_on_other_noise_draws(seed: int) -> None:
     res = identify_mass(log, PAPER)
     assert [round(s.t_start_s) for s in res.segments] == [0, 6]
     assert [s.mass_kg for s in res.segments] == pytest.approx([7.635, 10.565], rel=0.01)
+
+
+@pytest.mark.parametrize("name", ["exp1-4dof.mcap", "exp3-cargo.mcap", "ident-excitation.mcap"])
+def test_handle_arm(name: str) -> None:
+    """x_h - x_c: exact from human_wrench_truth when logged; from the flight's own signals (e_t,y against the human
+    force the identified mass leaves unexplained, Eq. 2-3) within 10 % of the handle's 0.55 m (paper Table I, CoM at
+    the origin; ident-excitation's cargo moves it to 0.522 m for its second half). Measured 0.559, 0.524, 0.578."""
+    log = load(sample_path(name))
+    rep = identify_mass(log, PAPER)
+    truth = 0.55 if name != "ident-excitation.mcap" else 0.536  # the flight's average arm
+    assert rep.handle_arm_m == pytest.approx(truth, abs=0.002) and "human_wrench_truth" in rep.handle_arm_source
+    assert rep.handle_arm_dob_m == pytest.approx(truth, rel=0.10)
+    no_truth = FlightLog([log[s] for s in log if s != "human_wrench_truth"], log.metadata)
+    rep2 = identify_mass(no_truth, PAPER)
+    assert rep2.handle_arm_m == rep2.handle_arm_dob_m == pytest.approx(rep.handle_arm_dob_m, rel=1e-9)
+    assert "fit of e_t,y" in rep2.handle_arm_source
