@@ -77,8 +77,7 @@ def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tupl
     alloc = Allocator.from_geometry(params.vehicle.rotors)
     if "wrench_cmd" in log:
         wc = log["wrench_cmd"]
-        res = alloc.inverse(wc.columns("fx", "fy", "fz", "tx", "ty", "tz"))
-        applied = alloc.applied(res)
+        applied = alloc.applied_wrench(wc.columns("fx", "fy", "fz", "tx", "ty", "tz"))  # inverse, then forward
         prev = np.vstack([nominal_applied_wrench(params)[None, :], applied[:-1]])  # the DOB sees sample k-1
         return hold(np.asarray(wc.t_ns), prev, t), "wrench_cmd"
     if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
@@ -130,7 +129,8 @@ def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> Estimat
         warnings.append("no pose attitude: the admittance reference is not rotated by yaw")
     adm = AdmittanceBlock.from_params(params)
     ref = adm.run(np.column_stack([w_hat, yaw]), adm.initial_state(_origin(log)))[:, :4]  # Eq. (5)-(6)
-    table = pd.DataFrame(np.column_stack([e_f, e_t, w_hat, ref]), columns=list(COLUMNS[1:]))
+    # the frame wraps the stacked array (a copy of it would cost as much again on a long flight)
+    table = pd.DataFrame(np.column_stack([e_f, e_t, w_hat, ref]), columns=list(COLUMNS[1:]), copy=False)
     table.insert(0, "t_ns", t)
     result = EstimateResult(table, source, warnings=warnings)
     if compare:

@@ -102,6 +102,27 @@ class Allocator:
         W: FloatArray = u @ self.A.T  # W = A u
         return W
 
+    def applied_wrench(self, wrench: ArrayLike) -> FloatArray:
+        """``applied(inverse(wrench))``: the wrench ``(N, 6)`` N, N m body FRD that the saturated allocation of
+        ``wrench`` (N, 6) N, N m body FRD produces. Where every actuator is clearly inside its limits the saturation
+        is the identity on ``u`` and the wrench is ``A u`` (no angles needed: equal to rounding, and ~4x faster on a
+        long flight); the rows near or past a limit go through :meth:`inverse` and :meth:`applied`."""
+        W = np.atleast_2d(np.asarray(wrench, dtype=float))
+        u = W @ self.A_pinv.T  # u = pinv(A) W
+        s, c = u[:, 0::2], u[:, 1::2]  # F_i sin theta_i, F_i cos theta_i
+        f2 = s * s + c * c  # F_i^2
+        rel = 1e-9  # margin: a row this close to a limit takes the exact route
+        inside = (f2 > (self.thrust_min * (1 + rel)) ** 2) & (f2 < (self.thrust_max * (1 - rel)) ** 2)
+        if self.servo_limit < np.pi / 2:  # |theta_i| < limit  <=>  F cos > 0 and |F sin| < tan(limit) F cos
+            inside &= (c > 0) & (np.abs(s) < np.tan(self.servo_limit) * (1 - rel) * c)
+        else:
+            inside[:] = False
+        out: FloatArray = u @ self.A.T  # W = A u
+        near = ~inside.all(axis=1)
+        if near.any():
+            out[near] = self.applied(self.inverse(W[near]))
+        return out
+
     def forward(self, thrust: ArrayLike, tilt: ArrayLike) -> FloatArray:
         """Thrusts ``(..., 4)`` N and tilts ``(..., 4)`` rad -> wrench ``(..., 6)`` N, N m body FRD."""
         F = np.asarray(thrust, dtype=float)

@@ -72,3 +72,18 @@ def test_geometry_of_the_matrix(paper: Params) -> None:
 def test_l_servo_does_not_change_the_map(paper: Params) -> None:
     other = apply_overrides(paper, ["vehicle.rotors.l_servo=0.2"])
     np.testing.assert_array_equal(allocation_matrix(paper.vehicle.rotors), allocation_matrix(other.vehicle.rotors))
+
+
+def test_applied_wrench_equals_forward_of_inverse_with_and_without_saturation(paper: Params) -> None:
+    alloc = Allocator.from_geometry(paper.vehicle.rotors)
+    rng = np.random.default_rng(1)
+    n = 4000
+    W = np.column_stack(  # wide enough that ~half the rows saturate a thrust or a tilt
+        [rng.uniform(-40, 40, n), rng.uniform(-40, 40, n), rng.uniform(-220, -20, n), rng.uniform(-6, 6, (n, 3))]
+    )
+    W[:4] = [[0.0, 0.0, -70.0, 0.0, 0.0, 0.0], [0.0, 0.0, -240.0, 0.0, 0.0, 0.0],
+             [60.0, 0.0, -70.0, 0.0, 0.0, 0.0], [0.0, 0.0, 30.0, 0.0, 0.0, 0.0]]  # fmt: skip
+    res = alloc.inverse(W)
+    assert 0.2 < res.saturated.mean() < 0.8  # both routes taken
+    np.testing.assert_allclose(alloc.applied_wrench(W), alloc.applied(res), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(alloc.applied_wrench(W[0]), alloc.applied(alloc.inverse(W[0])), rtol=0, atol=1e-12)
