@@ -13,9 +13,11 @@ body FRD), whatever produced them: ``ident.compare.compare_flight`` when that mo
 from __future__ import annotations
 
 import importlib
-from collections.abc import Mapping
+import threading
+from collections.abc import Callable, Mapping
+from concurrent.futures import Future
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import pandas as pd
@@ -29,6 +31,7 @@ from replay.params import Params
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+T = TypeVar("T")
 CHANNELS = ("fx", "fy", "fz", "tz")  # the human wrench at the handle: force N (body FRD), yaw torque N·m
 
 
@@ -70,15 +73,41 @@ class Identification:
 
 @dataclass
 class ReviewData:
-    """Everything a review logs and summarises, beside the log itself."""
+    """Everything a review logs and summarises, beside the log itself.
+
+    ``estimators`` may still be computing when :func:`prepare` returns (the comparison runs beside the rest of the
+    review, see :func:`prepare`): reading :attr:`estimators` waits for it (and raises what it raised)."""
 
     log: FlightLog
     params: Params
     estimate: EstimateResult | None
-    estimators: Estimators | None
+    pending_estimators: Estimators | Future[Estimators] | None
     ident: Identification | None
     quality_warnings: list[str]
     missing: list[str]  # one line per part that cannot be shown, naming the stream(s) it needs
+
+    @property
+    def estimators(self) -> Estimators | None:
+        if isinstance(self.pending_estimators, Future):
+            self.pending_estimators = self.pending_estimators.result()
+        return self.pending_estimators
+
+
+def in_background(fn: Callable[[], T]) -> Future[T]:
+    """``fn()`` in a daemon thread (an interrupted review does not wait for it); its result or exception in the
+    future. Worth it for work that releases the GIL: the compiled estimator loops (``nogil``) and numpy."""
+    fut: Future[T] = Future()
+
+    def run() -> None:
+        if not fut.set_running_or_notify_cancel():
+            return
+        try:
+            fut.set_result(fn())
+        except BaseException as err:  # handed to the reader of the future
+            fut.set_exception(err)
+
+    threading.Thread(target=run, name="palletrone-review-compare", daemon=True).start()
+    return fut
 
 
 def series_from_frame(frame: pd.DataFrame) -> dict[str, EstimatorSeries]:
@@ -181,13 +210,8 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
         if progress is not None:
             progress.update(1)
 
-    step("quality report")
-    q = quality_report(log)
-    qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
-    qwarn += [f"note: {n}" for n in q.notes]
-    done()
     est: EstimateResult | None = None
-    ests: Estimators | None = None
+    ests: Estimators | Future[Estimators] | None = None
     ident: Identification | None = None
     lacks = _needs_estimate(log)
     step("estimators")
@@ -196,11 +220,20 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     else:
         try:
             est = estimate(log, params)
-            ests = compute_estimators(log, params, est, compare=compare, strict=strict)
         except PalletroneError as err:
             if strict:
                 raise
             missing.append(f"estimators: {err}")
+        if est is not None:
+            # the comparison (its compiled UKF most of all) runs beside the quality report, the identification and
+            # the logging of the raw streams; the estimators are logged once it is done (ReviewData.estimators)
+            dob_est = est
+            ests = in_background(lambda: compute_estimators(log, params, dob_est, compare=compare, strict=strict))
+    done()
+    step("quality report")
+    q = quality_report(log)
+    qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
+    qwarn += [f"note: {n}" for n in q.notes]
     done()
     step("identification")
     if lacks:

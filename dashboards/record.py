@@ -46,7 +46,7 @@ The 3D scene's time-varying parts are thinned to at most :data:`SCENE_RATE_HZ`; 
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -311,9 +311,11 @@ def frf_png(frf: dict[str, Any] | None) -> bytes | None:
     return buf.getvalue()
 
 
-def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", summary: str = "",
-               progress: Any = None) -> dict[str, int]:
-    """Log a whole review into ``rec``: signals, estimators, identification, the 3D scene and ``summary``.
+def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
+               summary: str | Callable[[], str] = "", progress: Any = None) -> dict[str, int]:
+    """Log a whole review into ``rec``: signals, estimators, identification, the 3D scene and ``summary`` (text, or
+    a function giving it, called last). The raw streams go first: they need no analysis, so they are logged while
+    a comparison still running in the background (:func:`dashboards.data.prepare`) finishes.
     Returns the number of samples sent per time-series entity (the scene's entities included)."""
     from .scene import log_scene
 
@@ -327,8 +329,6 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", sum
         if progress is not None:
             progress.set_postfix_str(label)
 
-    if summary:
-        rec.log(paths("summary"), rr.TextDocument(summary, media_type="text/markdown"), static=True)
     for name, s in log.items():
         tick(f"logging {name}")
         if len(s) == 0:
@@ -345,6 +345,9 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", sum
         progress.update(1)
     tick("logging 3D scene")
     counts.update(log_scene(rec, clock, paths, data))
+    text = summary() if callable(summary) else summary
+    if text:
+        rec.log(paths("summary"), rr.TextDocument(text, media_type="text/markdown"), static=True)
     if progress is not None:
         progress.update(1)
     return counts

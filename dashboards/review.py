@@ -67,9 +67,8 @@ def recording_stream(recording_id: str | None = None, application_id: str = APPL
 
 def log_to(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", progress: Any = None) -> ReviewResult:
     """Log ``data`` into ``rec`` (whose sink is already set); the caller flushes."""
-    summary = summary_text(data)
-    counts = log_review(rec, data, root=root, summary=summary_markdown(data), progress=progress)
-    return ReviewResult(data, counts, summary, None)
+    counts = log_review(rec, data, root=root, summary=lambda: summary_markdown(data), progress=progress)
+    return ReviewResult(data, counts, summary_text(data), None)
 
 
 @contextlib.contextmanager

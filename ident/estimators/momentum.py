@@ -43,7 +43,7 @@ def observe_python(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) ->
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _observe(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> FloatArray:  # pragma: no cover - jit
     n, k = p.shape
     out = np.zeros((n, k))

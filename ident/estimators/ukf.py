@@ -194,7 +194,7 @@ def _sigmas_into(x: FloatArray, P: FloatArray, scale: float, L: FloatArray, s: F
             s[n + k + 1, i] = x[i] - d
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, nogil=True)
 def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, R_full: FloatArray, u: FloatArray,
               z_imu: FloatArray, z_pose: FloatArray, pose_new: NDArray[np.bool_], dt: float, m_bar: float,
               J: FloatArray, r_h: FloatArray, g: float, augmented: bool, Wm: FloatArray, Wc: FloatArray,

@@ -13,6 +13,7 @@ import pytest
 import rerun.chunk as rc
 
 from dashboards import data as review_data
+from dashboards import record as review_record
 from dashboards.blueprints import BLUEPRINTS, blueprint, blueprint_name
 from dashboards.cli import main
 from dashboards.errors import UnknownBlueprintError
@@ -178,6 +179,50 @@ def test_estimators_take_any_mapping(sim_flight, tmp_path: Path, monkeypatch: py
     dob_only = review_log(log, params)
     assert dob_only.estimators is not None and list(dob_only.estimators.series) == ["dob"]
     assert "comparison is not available" in dob_only.estimators.notes[0]
+
+
+def test_comparison_runs_beside_the_rest_of_the_review(sim_flight, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    """The comparison runs in the background: prepare returns while it is still running (here it waits for the raw
+    streams to be logged), the estimators are logged once it is done, and an error it raises reaches the caller."""
+    import threading
+
+    _path, log = sim_flight
+    params = load_profile("paper")
+    streams_logged = threading.Event()
+    real_log_stream = review_record.log_stream
+
+    def log_stream_then_signal(*args: object, **kw: object) -> object:
+        out = real_log_stream(*args, **kw)  # type: ignore[arg-type]
+        streams_logged.set()
+        return out
+
+    def slow_compare(lg: FlightLog, p: object) -> SimpleNamespace:
+        assert streams_logged.wait(30), "the raw streams were not logged while the comparison ran"
+        from replay.estimate import estimate
+
+        tab = estimate(lg, p).table  # type: ignore[arg-type]
+        late = {f"late_{c}": tab[f"human_{c}"] for c in ("fx", "fy", "fz", "tz")}
+        series = pd.DataFrame({"t_ns": tab["t_ns"], **late})
+        return SimpleNamespace(series=series, report={"truth": True, "estimators": {}, "disturbances": []})
+
+    monkeypatch.setattr(review_data, "_compare_flight", lambda: slow_compare)
+    monkeypatch.setattr(review_record, "log_stream", log_stream_then_signal)
+    data = review_log(log, params)
+    assert not data.pending_estimators.done()  # type: ignore[union-attr]
+    res = write_review(data, tmp_path / "late.rrd")
+    assert data.estimators is not None and "late" in data.estimators.series and "late" in res.summary
+    ents = read_rrd(tmp_path / "late.rrd")
+    assert "/estimators/fx/late" in ents and "/summary" in ents
+
+    def failing_compare(lg: FlightLog, p: object) -> SimpleNamespace:
+        raise ZeroDivisionError("boom")
+
+    monkeypatch.setattr(review_data, "_compare_flight", lambda: failing_compare)
+    broken = review_log(log, params)
+    with pytest.raises(ZeroDivisionError, match="boom"):
+        write_review(broken, tmp_path / "broken.rrd")
+    assert not (tmp_path / "broken.rrd").exists()  # no partial output
 
 
 def test_series_from_frame_fills_missing_channels() -> None:
