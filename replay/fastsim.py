@@ -28,7 +28,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from replay.blocks.lti import LinearFilter
-from replay.plant import NOISE_LAYOUT, Plant
+from replay.plant import Plant
 from replay.sim import SimResult, SimSetup, nominal_applied_wrench
 
 __all__ = ["SIGNALS", "kernel_inputs", "run_setup", "warm_up"]
@@ -80,7 +80,6 @@ wrench applied one sample earlier), ``human`` is the run's input and ``mass``/``
 
 LOGGED: tuple[tuple[str, int], ...] = tuple((name, w) for name, w in SIGNALS if name not in DERIVED)
 
-_N_NOISE = 3 * len(NOISE_LAYOUT)
 
 
 def _offsets() -> tuple[int, ...]:
@@ -367,7 +366,9 @@ def _closed_loop(
     pose_buf: Any,  # (latency + 1, 6), newest last; modified
     human: Any,
     external: Any,
-    noise: Any,
+    noise_imu: Any,  # (n, 9) float32 standard normals (SensorNoise.imu)
+    noise_pose: Any,  # (ceil(n / pose_every), 6) float32 standard normals, one per pose frame (SensorNoise.pose)
+    noise_std: Any,  # (15,) their standard deviations, NOISE_LAYOUT order
     pulley: Any,  # on (1/0), mass, drop, gravity, direction (3)
     out: Any,  # (n, N_COLUMNS) log: one row per sample (contiguous writes), signal columns at O_*
 ) -> None:
@@ -438,17 +439,23 @@ def _closed_loop(
         R = _quat_R(s[6], s[7], s[8], s[9])
         eb = _rot_T(R, ex0, ex1, ex2)
         FT = _body_wrench(_forward(A_plant, thrust, tilt), com, handle, hk, eb)
-        nz = noise[k]
-        f0 = FT[0] / mass + accel_bias[0] + nz[0]
-        f1 = FT[1] / mass + accel_bias[1] + nz[1]
-        f2 = FT[2] / mass + accel_bias[2] + nz[2]
-        g0, g1, g2 = s[10] + gyro_bias[0] + nz[3], s[11] + gyro_bias[1] + nz[4], s[12] + gyro_bias[2] + nz[5]
+        ni, npo, ns = noise_imu[k], noise_pose[k // pose_every], noise_std  # SensorNoise.row(k), in double
+        f0 = FT[0] / mass + accel_bias[0] + ni[0] * ns[0]
+        f1 = FT[1] / mass + accel_bias[1] + ni[1] * ns[1]
+        f2 = FT[2] / mass + accel_bias[2] + ni[2] * ns[2]
+        g0 = s[10] + gyro_bias[0] + ni[3] * ns[3]
+        g1 = s[11] + gyro_bias[1] + ni[4] * ns[4]
+        g2 = s[12] + gyro_bias[2] + ni[5] * ns[5]
         te0 = math.atan2(R[7], R[8])  # euler_from_matrix
         te1 = -math.asin(_clip(R[6], -1.0, 1.0))
         te2 = math.atan2(R[3], R[0])
-        me0, me1, me2 = te0 + nz[6], te1 + nz[7], te2 + nz[8]
-        mp0, mp1, mp2 = pose_buf[0, 0] + nz[9], pose_buf[0, 1] + nz[10], pose_buf[0, 2] + nz[11]
-        mv0, mv1, mv2 = pose_buf[0, 3] + nz[12], pose_buf[0, 4] + nz[13], pose_buf[0, 5] + nz[14]
+        me0, me1, me2 = te0 + ni[6] * ns[6], te1 + ni[7] * ns[7], te2 + ni[8] * ns[8]
+        mp0 = pose_buf[0, 0] + npo[0] * ns[9]
+        mp1 = pose_buf[0, 1] + npo[1] * ns[10]
+        mp2 = pose_buf[0, 2] + npo[2] * ns[11]
+        mv0 = pose_buf[0, 3] + npo[3] * ns[12]
+        mv1 = pose_buf[0, 4] + npo[4] * ns[13]
+        mv2 = pose_buf[0, 5] + npo[5] * ns[14]
         # controller (Controller.step): DOBs with the wrench applied at k-1
         u6[0], u6[1], u6[2], u6[3], u6[4], u6[5] = f0, f1, f2, wa[0], wa[1], wa[2]
         _lf_step(tdb, tda, tdz, tdi, tdn, u6, e_f)
@@ -615,6 +622,12 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
     seg_start = np.array([k for k, _ in setup.events if k <= setup.n - 1], dtype=np.int64)
     ps = p0.hover_state()
     h, a_m, a_s = p0.lag_factors()
+    nz = setup.noise  # no bounds checks in the loop: refuse noise of another shape
+    if (nz.imu.shape != (setup.n, 9) or nz.pose.shape != (-(-setup.n // p0.pose_every), 6) or nz.std.shape != (15,)
+            or nz.every != p0.pose_every):  # fmt: skip
+        raise ValueError(f"noise must be imu ({setup.n}, 9) and pose ({-(-setup.n // p0.pose_every)}, 6) with 15 "
+                         f"stds, every {p0.pose_every}; got {nz.imu.shape}, {nz.pose.shape}, {nz.std.shape}, "
+                         f"{nz.every}")
     pul = setup.pulley
     pulley = np.zeros(7)
     if pul is not None:
@@ -647,11 +660,11 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
         np.array(ps.pose_buffer, dtype=float, order="C"),
         np.ascontiguousarray(setup.human, dtype=float),
         np.ascontiguousarray(setup.external, dtype=float),
-        np.ascontiguousarray(setup.noise, dtype=float),
+        np.ascontiguousarray(nz.imu, dtype=np.float32),
+        np.ascontiguousarray(nz.pose, dtype=np.float32),
+        np.ascontiguousarray(nz.std, dtype=float),
         pulley,
     )
-    if setup.noise.shape != (setup.n, _N_NOISE):
-        raise ValueError(f"noise must be ({setup.n}, {_N_NOISE}), got {setup.noise.shape}")
     return args, plants
 
 

@@ -37,7 +37,7 @@ from replay.blocks.allocation import Allocator
 from replay.params import Params
 from replay.rotations import euler_from_matrix, matrix_from_quat, quat_multiply
 
-__all__ = ["NOISE_LAYOUT", "Cargo", "Measurement", "Plant", "PlantState"]
+__all__ = ["NOISE_LAYOUT", "Cargo", "Measurement", "Plant", "PlantState", "SensorNoise"]
 
 FloatArray = NDArray[np.float64]
 _Rigid = tuple[FloatArray, FloatArray, FloatArray, FloatArray]  # p, v, q, omega
@@ -63,6 +63,40 @@ class PlantState(NamedTuple):
     tilt: FloatArray  # (4,) rad, actual servo angles
     pose_buffer: FloatArray  # (n_latency + 1, 6): delayed pose samples, newest last
     step_index: int
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """The sensor noise of a run, drawn up front so that every engine sees the same.
+
+    imu : ndarray (n, 9) float32, standard normals of the accelerometer, gyro and attitude (new every sample)
+    pose : ndarray (ceil(n / every), 6) float32, standard normals of the pose position and velocity (one per pose
+        frame, held for its ``every`` control samples)
+    std : ndarray (15,) standard deviations in :data:`NOISE_LAYOUT` order (m/s^2, rad/s, rad, m, m/s)
+
+    Sample k in physical units (double precision): ``imu[k] * std[:9]`` then ``pose[k // every] * std[9:]``.
+    """
+
+    imu: NDArray[np.float32]
+    pose: NDArray[np.float32]
+    std: FloatArray
+    every: int
+
+    def __len__(self) -> int:
+        return int(self.imu.shape[0])
+
+    def row(self, k: int) -> FloatArray:
+        """Sample ``k``, (15,) in :data:`NOISE_LAYOUT` order and physical units."""
+        out: FloatArray = np.concatenate([self.imu[k] * self.std[:9], self.pose[k // self.every] * self.std[9:]])
+        return out
+
+    def physical(self) -> FloatArray:
+        """Every sample, (n, 15) in :data:`NOISE_LAYOUT` order and physical units."""
+        n = len(self)
+        out = np.empty((n, 3 * len(NOISE_LAYOUT)))
+        out[:, :9] = self.imu * self.std[:9]
+        out[:, 9:] = np.repeat(self.pose * self.std[9:], self.every, axis=0)[:n]
+        return out
 
 
 class Measurement(NamedTuple):
@@ -280,20 +314,20 @@ class Plant:
         stds = (self.accel_std, self.gyro_std, self.attitude_std, self.position_std, self.velocity_std)
         return np.repeat(np.asarray(stds, dtype=float), 3)
 
-    def draw_noise(self, rng: np.random.Generator, n: int) -> FloatArray:
-        """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units.
+    def sample_noise(self, rng: np.random.Generator, n: int) -> SensorNoise:
+        """Sensor noise of ``n`` samples as drawn (:class:`SensorNoise`): standard normals in single precision (twice
+        as fast; seven digits are plenty for sensor noise), first the IMU block (n, 9), then the pose block
+        (ceil(n / pose_every), 6), scaled by :attr:`noise_std` in double where they are used."""
+        imu = rng.standard_normal((n, 9), dtype=np.float32)
+        pose = rng.standard_normal((-(-n // self.pose_every), 6), dtype=np.float32)
+        return SensorNoise(imu, pose, self.noise_std, self.pose_every)
 
-        The IMU's (accel, gyro, attitude) is new every sample; the pose's (position, velocity) is new with every pose
-        sample (each ``pose_every``-th control sample, when the next motion-capture frame arrives) and held in
-        between, as the frame it belongs to is. Standard normals are drawn in single precision (twice as fast; seven
-        digits are plenty for sensor noise) and scaled in double: first the IMU block (n, 9), then the pose block
-        (ceil(n / pose_every), 6)."""
-        std = self.noise_std
-        out = np.empty((n, 3 * len(NOISE_LAYOUT)))
-        out[:, :9] = rng.standard_normal((n, 9), dtype=np.float32) * std[:9]
-        frames = rng.standard_normal((-(-n // self.pose_every), 6), dtype=np.float32) * std[9:]
-        out[:, 9:] = np.repeat(frames, self.pose_every, axis=0)[:n]
-        return out
+    def draw_noise(self, rng: np.random.Generator, n: int) -> FloatArray:
+        """Sensor noise of ``n`` samples, (n, 15) in :data:`NOISE_LAYOUT` order and physical units:
+        :meth:`sample_noise`'s, row by row. The IMU's (accel, gyro, attitude) is new every sample; the pose's
+        (position, velocity) is new with every pose sample (each ``pose_every``-th control sample, when the next
+        motion-capture frame arrives) and held in between, as the frame it belongs to is."""
+        return self.sample_noise(rng, n).physical()
 
     def measure(
         self,
@@ -312,7 +346,7 @@ class Plant:
         if noise is not None:
             nz = np.asarray(noise, dtype=float)
         elif rng is not None:
-            nz = self.draw_noise(rng, 1)[0]
+            nz = self.sample_noise(rng, 1).row(0)
         else:
             nz = np.zeros(3 * len(NOISE_LAYOUT))
         f_imu = F / self.mass + self.accel_bias + nz[0:3]  # specific force, body FRD

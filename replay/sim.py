@@ -32,7 +32,7 @@ from replay.blocks.dob import RotationalDob, TranslationalDob, compensate
 from replay.blocks.pid import CascadeState, RotationalCascade, TranslationalCascade
 from replay.blocks.wrench import phri_wrench
 from replay.params import Params
-from replay.plant import Cargo, Measurement, Plant, PlantState
+from replay.plant import Cargo, Measurement, Plant, PlantState, SensorNoise
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
 __all__ = [
@@ -211,7 +211,7 @@ def resolve_engine(engine: str) -> str:
 class SimSetup:
     """Everything a closed-loop run consumes, prepared once for both engines: the initial plant and controller
     (the single source of every coefficient), per-sample inputs ``human`` (n, 6) and ``external`` (n, 3), cargo
-    events as (sample, cargo) sorted by sample, and the sensor noise (n, 15) drawn up front (``Plant.draw_noise``)."""
+    events as (sample, cargo) sorted by sample, and the sensor noise drawn up front (``Plant.sample_noise``)."""
 
     params: Params
     plant: Plant
@@ -222,7 +222,7 @@ class SimSetup:
     external: FloatArray
     events: tuple[tuple[int, Cargo | None], ...]
     pulley: Pulley | None
-    noise: FloatArray
+    noise: SensorNoise
 
 
 def prepare(
@@ -254,7 +254,7 @@ def prepare(
         input_array(external, n, dt, 3, "external"),
         events,
         pulley,
-        plant.draw_noise(np.random.default_rng(seed), n),
+        plant.sample_noise(np.random.default_rng(seed), n),
     )
 
 
@@ -278,7 +278,7 @@ def simulate(
     ``cargo``: loaded from the start; ``cargo_events``: ``(t_s, cargo)`` from that time on (``None`` unloads).
     ``external``: a force at the CoM, not at the handle — ``None``, ``t -> (3,)`` or (N, 3), N world NED (wind).
     ``pulley``: a tethered weight (:class:`Pulley`), a force at the CoM as well.
-    ``seed``: the sensor noise, drawn up front (:meth:`Plant.draw_noise`), so both engines see the same noise.
+    ``seed``: the sensor noise, drawn up front (:meth:`Plant.sample_noise`), so both engines see the same noise.
     ``engine``: ``"python"`` (this module, the reference), ``"numba"`` (:mod:`replay.fastsim`, the same loop
     compiled; agrees with the reference to rounding) or ``"auto"`` (numba when importable).
     """
@@ -325,7 +325,7 @@ def run_python(setup: SimSetup) -> SimResult:
             if fallen < pulley.drop:
                 tension = max(0.0, pulley.mass * (params.vehicle.gravity - a_w))  # m_w (g - a_w), slack at 0
             ext = ext + tension * d
-        meas = plant.measure(ps, h, None, ext, noise=setup.noise[k])
+        meas = plant.measure(ps, h, None, ext, noise=setup.noise.row(k))
         cs, sig = ctrl.step(cs, meas)
         sig = dict(sig)
         sig.update(

@@ -125,9 +125,14 @@ def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
     imu = rng.standard_normal((50, 9), dtype=np.float32) * plant.noise_std[:9]
     frames = rng.standard_normal((10, 6), dtype=np.float32) * plant.noise_std[9:]
     assert imu.dtype == np.float64
-    np.testing.assert_array_equal(setup.noise[:, :9], imu)
-    np.testing.assert_array_equal(setup.noise[:, 9:], np.repeat(frames, 5, axis=0))
-    assert np.all(setup.noise[1:5, 9:] == setup.noise[0, 9:]) and np.all(setup.noise[5, 9:] != setup.noise[4, 9:])
+    assert setup.noise.imu.dtype == setup.noise.pose.dtype == np.float32 and len(setup.noise) == 50
+    noise = setup.noise.physical()
+    np.testing.assert_array_equal(noise[:, :9], imu)
+    np.testing.assert_array_equal(noise[:, 9:], np.repeat(frames, 5, axis=0))
+    assert np.all(noise[1:5, 9:] == noise[0, 9:]) and np.all(noise[5, 9:] != noise[4, 9:])
+    for k in (0, 4, 5, 49):
+        np.testing.assert_array_equal(setup.noise.row(k), noise[k])
+    np.testing.assert_array_equal(plant.draw_noise(np.random.default_rng(11), 50), noise)
     sen = paper.sensors
     stds = [sen.accel_noise_std, sen.gyro_noise_std, sen.attitude_noise_std, sen.position_noise_std]
     assert plant.noise_std.tolist() == [x for x in [*stds, sen.velocity_noise_std] for _ in range(3)]
@@ -135,12 +140,12 @@ def test_noise_is_drawn_up_front_in_a_fixed_layout(paper: Params) -> None:
     for engine in ("python", "numba"):
         res = simulate(paper, 0.05, seed=11, engine=engine)
         d = res.signals["gyro"] - res.signals["omega"] - np.asarray(paper.sensors.gyro_bias)
-        np.testing.assert_allclose(d, setup.noise[:, 3:6], atol=1e-15)
-        np.testing.assert_allclose(res.signals["meas_euler"] - res.signals["euler"], setup.noise[:, 6:9], atol=1e-15)
+        np.testing.assert_allclose(d, noise[:, 3:6], atol=1e-15)
+        np.testing.assert_allclose(res.signals["meas_euler"] - res.signals["euler"], noise[:, 6:9], atol=1e-15)
     # Plant.measure: a given row, or one row drawn from rng (same stream), or none
     st = plant.hover_state()
     m1 = plant.measure(st, np.zeros(6), noise=plant.draw_noise(np.random.default_rng(11), 1)[0])
-    np.testing.assert_allclose(m1.f_imu - plant.measure(st, np.zeros(6)).f_imu, setup.noise[0, :3], atol=1e-14)
+    np.testing.assert_allclose(m1.f_imu - plant.measure(st, np.zeros(6)).f_imu, noise[0, :3], atol=1e-14)
     m2 = plant.measure(st, np.zeros(6), np.random.default_rng(11))
     np.testing.assert_array_equal(m1.f_imu, m2.f_imu)
     np.testing.assert_array_equal(m1.velocity, m2.velocity)
