@@ -31,6 +31,9 @@ test: lint
 bench: install-dev
 	$(BIN)/python benchmarks/bench_load.py --markdown benchmarks/out/load.md
 	$(BIN)/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
+	$(BIN)/python benchmarks/bench_ident.py --markdown benchmarks/out/ident.md
+	$(BIN)/python benchmarks/bench_compare.py --markdown benchmarks/out/compare.md
+	$(BIN)/python benchmarks/bench_review.py --markdown benchmarks/out/review.md
 
 fuzz: install-dev
 	$(BIN)/python benchmarks/fuzz_readers.py --cases 10000 --seed 1 --markdown benchmarks/out/fuzz_readers.md
