@@ -10,10 +10,14 @@ rosbag2 directory (one log). The table has one row per flight and mass segment: 
 of its content, the flight's start and duration, every identified quantity with its uncertainty, the warnings and,
 for a flight that could not be identified, the error (one row, the quantities empty). Table and plot are written
 atomically (temporary names, renamed when both are complete): an interrupted or failed run never leaves a partial
-file, and the previous table stays as it was (an interrupted run writes nothing).
+file, and the previous table stays as it was (an interrupted run writes no table).
 
 Running again with the same output skips flights already in it (by content hash and the same parameters) and keeps
-their rows; flights that failed before are tried again; ``--force`` recomputes everything. A trend plot across the
+their rows; flights that failed before are tried again; ``--force`` recomputes everything. Until the table is written,
+each finished flight is kept in a journal beside it (``.results.parquet.journal/``, one small Parquet file per flight,
+written atomically): a run that is interrupted or killed leaves the table as it was (no partial output), and the next
+run with the same output resumes — the journal's flights count as done — and removes the journal once the table is
+written. A trend plot across the
 flights (mass per segment with error bars, CoM, inertia, pHRI fidelity) is written beside the table
 (``results.trend.png``).
 
@@ -36,6 +40,7 @@ import hashlib
 import math
 import multiprocessing
 import os
+import shutil
 import sys
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -444,6 +449,36 @@ def read_previous(out: Path) -> pd.DataFrame | None:
     return df
 
 
+def journal_dir(out: Path) -> Path:
+    """Where a run keeps each flight it has finished until the table is written: ``.results.parquet.journal``
+    beside ``results.parquet`` (hidden, so a search of that directory skips it); removed once the table is written."""
+    return out.with_name(f".{out.name}.journal")
+
+
+def journal_write(jdir: Path, rows: list[dict[str, Any]]) -> None:
+    """Keep one identified flight's rows (no error) in the journal: one Parquet file per content and settings,
+    written atomically (a run killed while writing it leaves no half entry)."""
+    jdir.mkdir(exist_ok=True)
+    name = f"{rows[0]['content_hash']}-{str(rows[0]['settings_hash'])[:16]}.parquet"
+    with atomic_path(jdir / name) as tmp:
+        to_frame(rows).to_parquet(tmp, index=False)
+
+
+def journal_read(jdir: Path, settings_hash: str) -> pd.DataFrame | None:
+    """The rows an interrupted (or killed) run finished with these settings; an unreadable entry is passed over
+    (its flight is identified again)."""
+    frames = []
+    for f in sorted(jdir.glob("*.parquet")) if jdir.is_dir() else []:
+        try:
+            df = pd.read_parquet(f)
+        except Exception:  # an unreadable entry: that flight is simply computed again
+            continue
+        if {"file", "content_hash", "error", "settings_hash", "segment"} <= set(df.columns):
+            frames.append(df[(df["settings_hash"] == settings_hash) & df["error"].isna()])
+    frames = [f for f in frames if len(f)]
+    return to_frame([r for f in frames for r in f.to_dict("records")]) if frames else None
+
+
 def trend_path(out: Path) -> Path:
     """``results.parquet`` -> ``results.trend.png`` beside it."""
     return out.with_name(out.stem + ".trend.png")
@@ -529,12 +564,14 @@ class Summary:
     found: int = 0
     done: int = 0
     skipped: int = 0
+    resumed: int = 0
     failed: int = 0
     rows: int = 0
 
     def line(self, out: Path, png: Path) -> str:
+        resumed = f"{self.resumed} resumed (finished by an interrupted run), " if self.resumed else ""
         return (f"{self.found} flight(s): {self.done} identified, {self.skipped} skipped (already in {out.name}), "
-                f"{self.failed} failed; {self.rows} row(s) in {out}, trend plot {png}")
+                f"{resumed}{self.failed} failed; {self.rows} row(s) in {out}, trend plot {png}")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -584,7 +621,19 @@ def run_batch(args: argparse.Namespace) -> int:
     settings, settings_hash = settings_of(args.profile, overrides, args.topics)  # bad --profile / --set: exit 2
     if args.jobs is not None and args.jobs < 0:
         raise BatchUsageError(f"--jobs must be >= 0 (0: one per CPU), got {args.jobs}")
+    jdir = journal_dir(out)
+    if args.force:
+        shutil.rmtree(jdir, ignore_errors=True)
     previous = None if args.force else read_previous(out)
+    journal = None if args.force else journal_read(jdir, settings_hash)
+    resumable: set[str] = set()
+    if journal is not None:  # an interrupted run's finished flights count as done; they replace older rows
+        resumable = set(journal["content_hash"].dropna())
+        if previous is not None:
+            previous = previous[~(previous["content_hash"].isin(resumable)
+                                  & (previous["settings_hash"] == settings_hash))]
+        previous = to_frame([*([] if previous is None else previous.to_dict("records")),
+                             *journal.to_dict("records")])
     logs = [str(p.resolve()) for p in find_logs(args.paths, exclude=[out, png])]
     if not logs:
         raise BatchUsageError(f"no logs found under {', '.join(map(str, args.paths))}")
@@ -615,15 +664,26 @@ def run_batch(args: argparse.Namespace) -> int:
                 summary.failed += 1
             elif h in done:
                 skipped[path] = h
-                summary.skipped += 1
+                if h in resumable:
+                    summary.resumed += 1
+                else:
+                    summary.skipped += 1
             else:
                 calls.append((path, args.topics, args.profile, overrides, h, bool(args.debug)))
+        keep_journal = True
         with tqdm(total=len(calls), desc="identifying", unit="flight", file=sys.stderr) as bar:
             for i, rows in runner.map(_identify_call, calls):
                 if isinstance(rows, BaseException):  # the worker itself failed (died, lost)
                     rows = [error_row(calls[i][0], calls[i][4], f"{calls[i][0]}: worker failed: "
                                                                 f"{type(rows).__name__}: {rows}")]
                 new_rows.extend(rows)
+                if not rows[0].get("error") and keep_journal:
+                    try:
+                        journal_write(jdir, rows)
+                    except OSError as err:  # the run goes on; only resuming it after an interrupt is lost
+                        keep_journal = False
+                        tqdm.write(f"{PROG}: warning: cannot keep finished flights in {jdir} ({err}); an "
+                                   "interrupted run will start afresh", file=sys.stderr)
                 if rows[0].get("error"):
                     summary.failed += 1
                     bar.set_postfix(failed=summary.failed)
@@ -634,8 +694,10 @@ def run_batch(args: argparse.Namespace) -> int:
                 bar.update()
     except KeyboardInterrupt:
         runner.close(cancel=True)
+        kept = (f"; the {summary.done} flight(s) it finished are kept in {jdir} and a rerun with the same output "
+                "resumes from them (--force starts afresh)") if summary.done and jdir.is_dir() else ""
         print(f"{PROG}: interrupted after {summary.done + summary.failed} flight(s); nothing written, {out} is as "
-              "it was", file=sys.stderr)
+              f"it was{kept}", file=sys.stderr)
         return 130
     except BaseException:
         runner.close(cancel=True)
@@ -647,6 +709,7 @@ def run_batch(args: argparse.Namespace) -> int:
     with atomic_path(out) as tmp_table, atomic_path(png) as tmp_png:
         table.to_parquet(tmp_table, index=False)
         plot_trend(table, tmp_png)
+    shutil.rmtree(jdir, ignore_errors=True)  # the table holds every finished flight now
     for r in new_rows:
         if r.get("error"):
             print(f"{PROG}: failed: {r['error']}", file=sys.stderr)

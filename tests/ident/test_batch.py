@@ -106,16 +106,75 @@ def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monke
     monkeypatch.setattr(batch, "identify", interrupted)
     assert _run(flights, "-o", out) == 130
     assert len(calls) == 2
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["flights"]  # no table, no plot, no temporary left
+    jdir = tmp_path / ".results.parquet.journal"
+    # no table, no plot, no temporary left; the one finished flight kept in the journal
+    assert sorted(p.name for p in tmp_path.iterdir()) == [jdir.name, "flights"]
+    assert len(list(jdir.glob("*.parquet"))) == 1 and not list(jdir.glob(".*"))
 
-    monkeypatch.setattr(batch, "identify", real)
+    calls.clear()
+    monkeypatch.setattr(batch, "identify", lambda log, params: (calls.append(log), real(log, params))[1])
     assert _run(flights, "-o", out) == 0
+    assert len(calls) == 2  # resumed: three good flights, one finished before the interrupt
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
     before = out.read_bytes()
     calls.clear()
     monkeypatch.setattr(batch, "identify", interrupted)
     assert _run(flights, "--force", "-o", out) == 130
     assert out.read_bytes() == before  # the earlier table is as it was
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [jdir.name, "flights", "results.parquet",
+                                                           "results.trend.png"]
+    monkeypatch.setattr(batch, "identify", real)
+    assert _run(flights, "--force", "-o", out) == 0  # --force starts afresh and the journal goes
+    assert not jdir.exists()
+
+
+def test_killed_batch_leaves_no_partial_output_and_a_rerun_resumes(flights: Path, tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """SIGKILL mid-way (no handler runs): the table and plot do not exist, and the rerun identifies only the flights
+    the killed run had not finished, giving the table of an uninterrupted run."""
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "results.parquet"
+    jdir = tmp_path / ".results.parquet.journal"
+    script = (  # the second flight hangs, so that the kill lands after exactly one finished flight
+        "import time\n"
+        "import ident.batch as b\n"
+        "real, n = b.identify, []\n"
+        "def slow(log, params):\n"
+        "    n.append(1)\n"
+        "    if len(n) == 2:\n"
+        "        time.sleep(300)\n"
+        "    return real(log, params)\n"
+        "b.identify = slow\n"
+        "from ident.cli import main\n"
+        f"main(['batch', {str(flights)!r}, '-o', {str(out)!r}])\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(jdir.glob("*.parquet")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert len(list(jdir.glob("*.parquet"))) == 1, "the first flight never reached the journal"
+    finally:
+        proc.kill()
+        proc.wait()
+    assert not out.exists() and not batch.trend_path(out).exists()
+    calls: list[Any] = []
+    real = batch.identify
+    try:
+        batch.identify = lambda log, params: (calls.append(log), real(log, params))[1]  # type: ignore[assignment]
+        capsys.readouterr()
+        assert _run(flights, "-o", out) == 0
+    finally:
+        batch.identify = real  # type: ignore[assignment]
+    assert len(calls) == 2 and "1 resumed" in capsys.readouterr().out
+    assert not jdir.exists()
+    resumed = pd.read_parquet(out)
+    fresh = tmp_path / "fresh.parquet"
+    assert _run(flights, "-o", fresh) == 0
+    pd.testing.assert_frame_equal(resumed, pd.read_parquet(fresh))
 
 
 def test_interrupt_while_writing_the_table(flights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -125,9 +184,23 @@ def test_interrupt_while_writing_the_table(flights: Path, tmp_path: Path, monkey
         Path(path).write_bytes(b"PAR1 half a table")
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(pd.DataFrame, "to_parquet", half_written)
+    real_to_parquet = pd.DataFrame.to_parquet
+
+    def journal_only(self: pd.DataFrame, path: Path, **kw: Any) -> None:
+        if Path(path).parent.parent.name.endswith(".journal"):  # the journal's entries are written for real
+            real_to_parquet(self, path, **kw)
+        else:
+            half_written(self, path, **kw)
+
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", journal_only)
     assert _run(flights, "-o", out) == 130
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["flights"]
+    # no table (not even half of one); every finished flight in the journal, so a rerun identifies none again
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".results.parquet.journal", "flights"]
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", real_to_parquet)
+    monkeypatch.setattr(batch, "identify", lambda log, params: pytest.fail("identified again"))
+    assert _run(flights, "-o", out) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
+    assert pd.read_parquet(out)["mass_kg"].notna().sum() == 4  # three good flights, one with two segments
 
 
 def test_resume_skips_by_content_hash_and_force_recomputes(flights: Path, tmp_path: Path,
