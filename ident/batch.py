@@ -476,7 +476,12 @@ def journal_read(jdir: Path, settings_hash: str) -> pd.DataFrame | None:
         if {"file", "content_hash", "error", "settings_hash", "segment"} <= set(df.columns):
             frames.append(df[(df["settings_hash"] == settings_hash) & df["error"].isna()])
     frames = [f for f in frames if len(f)]
-    return to_frame([r for f in frames for r in f.to_dict("records")]) if frames else None
+    return to_frame([r for f in frames for r in records(f)]) if frames else None
+
+
+def records(df: pd.DataFrame) -> list[dict[str, Any]]:
+    """The rows of a table as dicts, missing values as ``None``."""
+    return [{str(k): (None if v is pd.NA else v) for k, v in r.items()} for r in df.to_dict("records")]
 
 
 def trend_path(out: Path) -> Path:
@@ -632,8 +637,7 @@ def run_batch(args: argparse.Namespace) -> int:
         if previous is not None:
             previous = previous[~(previous["content_hash"].isin(resumable)
                                   & (previous["settings_hash"] == settings_hash))]
-        previous = to_frame([*([] if previous is None else previous.to_dict("records")),
-                             *journal.to_dict("records")])
+        previous = to_frame([*([] if previous is None else records(previous)), *records(journal)])
     logs = [str(p.resolve()) for p in find_logs(args.paths, exclude=[out, png])]
     if not logs:
         raise BatchUsageError(f"no logs found under {', '.join(map(str, args.paths))}")
@@ -732,7 +736,7 @@ def merge_rows(previous: pd.DataFrame | None, new_rows: list[dict[str, Any]], fi
     unless they were recomputed or found under another path and their file is gone (moved)."""
     if previous is None:
         return list(new_rows)
-    prev = [{str(k): (None if v is pd.NA else v) for k, v in r.items()} for r in previous.to_dict("records")]
+    prev = records(previous)
     by_hash: dict[str, list[dict[str, Any]]] = {}
     for r in prev:
         if r["error"] is None and r["content_hash"] is not None:
