@@ -81,10 +81,14 @@ class AdmittanceBlock:
 
     def run(self, u: ArrayLike, state: AdmittanceState | None = None) -> FloatArray:
         """Whole record: ``u`` (N, 5) -> ``y`` (N, 8)."""
+        return self.run_with_state(u, state)[0]
+
+    def run_with_state(self, u: ArrayLike, state: AdmittanceState | None = None) -> tuple[FloatArray, AdmittanceState]:
+        """Like :meth:`run`, and the final state, so that a record can be run in pieces."""
         ua = np.asarray(u, dtype=float)
         s0 = self.initial_state() if state is None else state
         w = deadzone(ua[:, :4], self.deadzone)
-        v_body = self.velocity.run(w, s0.velocity)  # Eq. (5): 1/(M s + D)
+        v_body, sv = self.velocity.run_with_state(w, s0.velocity)  # Eq. (5): 1/(M s + D)
         v_w = self._to_world(v_body, ua[:, 4])
-        ref = self.position.run(v_w, s0.position)  # Eq. (5): 1/s
-        return np.concatenate([ref, v_w], axis=1)
+        ref, sp = self.position.run_with_state(v_w, s0.position)  # Eq. (5): 1/s
+        return np.concatenate([ref, v_w], axis=1), AdmittanceState(sv, sp)

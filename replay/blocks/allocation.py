@@ -24,6 +24,7 @@ __all__ = ["AllocationResult", "Allocator", "allocation_matrix"]
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+BLOCK_ROWS = 16384  # rows per piece in :meth:`Allocator.applied_wrench`
 
 
 def allocation_matrix(rotors: RotorGeometry) -> FloatArray:
@@ -108,19 +109,25 @@ class Allocator:
         is the identity on ``u`` and the wrench is ``A u`` (no angles needed: equal to rounding, and ~4x faster on a
         long flight); the rows near or past a limit go through :meth:`inverse` and :meth:`applied`."""
         W = np.atleast_2d(np.asarray(wrench, dtype=float))
-        u = W @ self.A_pinv.T  # u = pinv(A) W
-        s, c = u[:, 0::2], u[:, 1::2]  # F_i sin theta_i, F_i cos theta_i
-        f2 = s * s + c * c  # F_i^2
+        out: FloatArray = np.empty_like(W)
         rel = 1e-9  # margin: a row this close to a limit takes the exact route
-        inside = (f2 > (self.thrust_min * (1 + rel)) ** 2) & (f2 < (self.thrust_max * (1 - rel)) ** 2)
-        if self.servo_limit < np.pi / 2:  # |theta_i| < limit  <=>  F cos > 0 and |F sin| < tan(limit) F cos
-            inside &= (c > 0) & (np.abs(s) < np.tan(self.servo_limit) * (1 - rel) * c)
-        else:
-            inside[:] = False
-        out: FloatArray = u @ self.A.T  # W = A u
-        near = ~inside.all(axis=1)
-        if near.any():
-            out[near] = self.applied(self.inverse(W[near]))
+        lo, hi = (self.thrust_min * (1 + rel)) ** 2, (self.thrust_max * (1 - rel)) ** 2
+        tan_lim = np.tan(self.servo_limit) * (1 - rel)
+        for a in range(0, W.shape[0], BLOCK_ROWS):  # in pieces: the temporaries stay in the cache
+            Wb = W[a : a + BLOCK_ROWS]
+            u = Wb @ self.A_pinv.T  # u = pinv(A) W
+            s, c = u[:, 0::2], u[:, 1::2]  # F_i sin theta_i, F_i cos theta_i
+            f2 = s * s + c * c  # F_i^2
+            inside = (f2 > lo) & (f2 < hi)
+            if self.servo_limit < np.pi / 2:  # |theta_i| < limit  <=>  F cos > 0 and |F sin| < tan(limit) F cos
+                inside &= (c > 0) & (np.abs(s) < tan_lim * c)
+            else:
+                inside[:] = False
+            ob = out[a : a + BLOCK_ROWS]
+            np.matmul(u, self.A.T, out=ob)  # W = A u
+            near = ~inside.all(axis=1)
+            if near.any():
+                ob[near] = self.applied(self.inverse(Wb[near]))
         return out
 
     def forward(self, thrust: ArrayLike, tilt: ArrayLike) -> FloatArray:

@@ -68,6 +68,10 @@ class _DobBase:
         """Whole record: ``u`` (N, 6) -> estimates (N, 3)."""
         return self.filter.run(u, state)
 
+    def run_with_state(self, u: ArrayLike, state: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Like :meth:`run`, and the final state, so that a record can be run in pieces."""
+        return self.filter.run_with_state(u, state)
+
 
 @dataclass(frozen=True)
 class TranslationalDob(_DobBase):

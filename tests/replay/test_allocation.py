@@ -74,7 +74,13 @@ def test_l_servo_does_not_change_the_map(paper: Params) -> None:
     np.testing.assert_array_equal(allocation_matrix(paper.vehicle.rotors), allocation_matrix(other.vehicle.rotors))
 
 
-def test_applied_wrench_equals_forward_of_inverse_with_and_without_saturation(paper: Params) -> None:
+@pytest.mark.parametrize("block_rows", [16384, 999])  # one piece, and pieces with a short last one
+def test_applied_wrench_equals_forward_of_inverse_with_and_without_saturation(
+    paper: Params, block_rows: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from replay.blocks import allocation
+
+    monkeypatch.setattr(allocation, "BLOCK_ROWS", block_rows)
     alloc = Allocator.from_geometry(paper.vehicle.rotors)
     rng = np.random.default_rng(1)
     n = 4000

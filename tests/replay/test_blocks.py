@@ -152,3 +152,12 @@ def test_unstable_discretization_and_improper_tf_are_rejected(paper: Params) -> 
 
 def test_deadzone_is_continuous() -> None:
     np.testing.assert_allclose(deadzone([-6.0, -4.0, 0.0, 3.9, 4.0, 5.5], 4.0), [-2.0, 0.0, 0.0, 0.0, 0.0, 1.5])
+
+
+def test_admittance_in_pieces_equals_whole_run(paper: Params) -> None:
+    adm = AdmittanceBlock.from_params(apply_overrides(paper, ["admittance.horizontal.deadzone=0.5"]))
+    u = np.random.default_rng(3).normal(size=(700, 5)) * [5.0, 5.0, 5.0, 1.0, 0.5]
+    s0 = adm.initial_state((1.0, -2.0, 0.5, 0.3))
+    y1, s1 = adm.run_with_state(u[:333], s0)
+    y2, _ = adm.run_with_state(u[333:], s1)
+    np.testing.assert_allclose(np.vstack([y1, y2]), adm.run(u, s0), rtol=0, atol=1e-12)

@@ -33,3 +33,20 @@ def test_sample_replays_to_its_onboard_estimates(path: Path, paper: Params) -> N
     masses = np.unique(np.round(log["mass_truth"]["mass"], 6))
     expected = {7.635, 10.565} if path.name.startswith("ident") else ({10.565} if "exp3" in path.name else {7.635})
     assert set(masses.tolist()) == expected  # sample_logs/README.md: the true masses
+
+
+def test_estimate_in_pieces_equals_one_piece(paper: Params, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``estimate`` runs the blocks over the flight in pieces of BLOCK_ROWS samples with their states carried: the
+    same table as one piece over the whole flight (to rounding), whatever the piece size."""
+    import replay.estimate as est_mod
+
+    log = load(default_flight())
+    monkeypatch.setattr(est_mod, "BLOCK_ROWS", 10**9)
+    whole = est_mod.estimate(log, paper).table
+    monkeypatch.setattr(est_mod, "BLOCK_ROWS", 997)  # does not divide the flight
+    pieces = est_mod.estimate(log, paper)
+    np.testing.assert_array_equal(pieces.table["t_ns"], whole["t_ns"])
+    scale = np.max(np.abs(whole.to_numpy(dtype=float)[:, 1:]), axis=0)
+    np.testing.assert_array_less(np.max(np.abs((pieces.table - whole).to_numpy(dtype=float)[:, 1:]), axis=0),
+                                 1e-9 * np.maximum(scale, 1.0))
+    assert pieces.max_rel_deviation is not None and pieces.max_rel_deviation <= 1e-6
