@@ -80,6 +80,7 @@ COLUMNS = [
 ]
 INT_COLUMNS = ("n_segments", "segment", "frf_points", "n_warnings")
 BOOL_COLUMNS = ("J_xx_identifiable", "J_yy_identifiable", "J_zz_identifiable")
+KEY_COLUMNS = ("file", "content_hash", "error", "settings_hash", "segment")  # what resuming reads of a table
 STR_COLUMNS = ("file", "content_hash", "format", "start_time", "torque_source", "handle_arm_source", "wrench_source",
                "frf_axis", "frf_input", "warnings", "error", "settings", "settings_hash")
 
@@ -442,7 +443,7 @@ def read_previous(out: Path) -> pd.DataFrame | None:
     except Exception as err:
         raise OutputError(out, f"exists but is not a readable table ({type(err).__name__}); remove it or use "
                                "--force to replace it") from err
-    missing = {"file", "content_hash", "error", "settings_hash", "segment"} - set(df.columns)
+    missing = set(KEY_COLUMNS) - set(df.columns)
     if missing:
         raise OutputError(out, f"exists but is not a batch table (no {', '.join(sorted(missing))}); remove it or "
                                "use --force to replace it")
@@ -464,19 +465,18 @@ def journal_write(jdir: Path, rows: list[dict[str, Any]]) -> None:
         to_frame(rows).to_parquet(tmp, index=False)
 
 
-def journal_read(jdir: Path, settings_hash: str) -> pd.DataFrame | None:
+def journal_read(jdir: Path, settings_hash: str) -> list[dict[str, Any]]:
     """The rows an interrupted (or killed) run finished with these settings; an unreadable entry is passed over
     (its flight is identified again)."""
-    frames = []
+    rows: list[dict[str, Any]] = []
     for f in sorted(jdir.glob("*.parquet")) if jdir.is_dir() else []:
         try:
             df = pd.read_parquet(f)
         except Exception:  # an unreadable entry: that flight is simply computed again
             continue
-        if {"file", "content_hash", "error", "settings_hash", "segment"} <= set(df.columns):
-            frames.append(df[(df["settings_hash"] == settings_hash) & df["error"].isna()])
-    frames = [f for f in frames if len(f)]
-    return to_frame([r for f in frames for r in records(f)]) if frames else None
+        if set(KEY_COLUMNS) <= set(df.columns):
+            rows += records(df[(df["settings_hash"] == settings_hash) & df["error"].isna()])
+    return rows
 
 
 def records(df: pd.DataFrame) -> list[dict[str, Any]]:
@@ -630,14 +630,13 @@ def run_batch(args: argparse.Namespace) -> int:
     if args.force:
         shutil.rmtree(jdir, ignore_errors=True)
     previous = None if args.force else read_previous(out)
-    journal = None if args.force else journal_read(jdir, settings_hash)
-    resumable: set[str] = set()
-    if journal is not None:  # an interrupted run's finished flights count as done; they replace older rows
-        resumable = set(journal["content_hash"].dropna())
+    journal = [] if args.force else journal_read(jdir, settings_hash)
+    resumable = {r["content_hash"] for r in journal if r["content_hash"] is not None}
+    if journal:  # an interrupted run's finished flights count as done; they replace older rows
         if previous is not None:
             previous = previous[~(previous["content_hash"].isin(resumable)
                                   & (previous["settings_hash"] == settings_hash))]
-        previous = to_frame([*([] if previous is None else records(previous)), *records(journal)])
+        previous = to_frame([*([] if previous is None else records(previous)), *journal])
     logs = [str(p.resolve()) for p in find_logs(args.paths, exclude=[out, png])]
     if not logs:
         raise BatchUsageError(f"no logs found under {', '.join(map(str, args.paths))}")
