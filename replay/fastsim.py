@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
 from numpy.typing import NDArray
 
 from replay.blocks.lti import LinearFilter
@@ -99,30 +100,62 @@ def _offsets() -> tuple[int, ...]:
 # -- blocks ----------------------------------------------------------------------------------------------------------
 
 
-@njit(cache=True, error_model="numpy", inline="always")
 def _lf_step(bc: Any, a: Any, z: Any, idx: Any, cnt: Any, u: Any, y: Any) -> None:
     """``LinearFilter.step`` in place: DF-II-T state ``z`` (n_out, L-1), input ``u`` (n_in,), output ``y``.
 
     Output ``j`` has ``cnt[j]`` inputs with a nonzero numerator, ``idx[j, c]``, whose coefficients are
-    ``bc[j, c]`` (= ``b[j, idx[j, c]]``): the products left out are exact zeros, so the sums equal the dense ones."""
-    n_out = bc.shape[0]
-    L = bc.shape[2]
-    for j in range(n_out):
-        nj = cnt[j]
-        acc = 0.0
-        for c in range(nj):
-            acc += bc[j, c, 0] * u[idx[j, c]]
-        if L > 1:
-            acc += z[j, 0]
-        y[j] = acc
-        for m in range(L - 1):
-            s = 0.0
+    ``bc[j, c]`` (= ``b[j, idx[j, c]]``): the products left out are exact zeros, so the sums equal the dense ones.
+
+    Two layouts, told apart by ``bc``'s number of dimensions when the loop is compiled (so the loop holds only the
+    code its filters need): (n_out, n_in, L) for any filter, stepped by loops over the inputs and the order; and,
+    when no output has more than two nonzero numerators and the order is 1 or 2 (every filter of the controller),
+    (n_out, 2 L) with ``bc[j, c L + m]``, written out for those shapes so the compiler unrolls it (a slot an output
+    does not need repeats its first input with coefficients 0). Only compiled code calls this (numba overload)."""
+    raise NotImplementedError("_lf_step is compiled into the closed loop; LinearFilter.step is the Python one")
+
+
+@overload(_lf_step, inline="always", jit_options={"error_model": "numpy"})
+def _lf_step_impl(bc: Any, a: Any, z: Any, idx: Any, cnt: Any, u: Any, y: Any) -> Any:
+    if bc.ndim == 2:
+
+        def unrolled(bc: Any, a: Any, z: Any, idx: Any, cnt: Any, u: Any, y: Any) -> None:
+            n_out, L = bc.shape[0], bc.shape[1] // 2
+            if L == 2:
+                for j in range(n_out):
+                    u0, u1 = u[idx[j, 0]], u[idx[j, 1]]
+                    acc = bc[j, 0] * u0 + bc[j, 2] * u1 + z[j, 0]
+                    y[j] = acc
+                    z[j, 0] = bc[j, 1] * u0 + bc[j, 3] * u1 - a[j, 1] * acc
+            else:  # L == 3
+                for j in range(n_out):
+                    u0, u1 = u[idx[j, 0]], u[idx[j, 1]]
+                    acc = bc[j, 0] * u0 + bc[j, 3] * u1 + z[j, 0]
+                    y[j] = acc
+                    z[j, 0] = bc[j, 1] * u0 + bc[j, 4] * u1 - a[j, 1] * acc + z[j, 1]
+                    z[j, 1] = bc[j, 2] * u0 + bc[j, 5] * u1 - a[j, 2] * acc
+
+        return unrolled
+
+    def general(bc: Any, a: Any, z: Any, idx: Any, cnt: Any, u: Any, y: Any) -> None:
+        n_out, L = bc.shape[0], bc.shape[2]
+        for j in range(n_out):
+            nj = cnt[j]
+            acc = 0.0
             for c in range(nj):
-                s += bc[j, c, m + 1] * u[idx[j, c]]
-            s = s - a[j, m + 1] * acc
-            if m + 1 < L - 1:
-                s += z[j, m + 1]
-            z[j, m] = s
+                acc += bc[j, c, 0] * u[idx[j, c]]
+            if L > 1:
+                acc += z[j, 0]
+            y[j] = acc
+            for m in range(L - 1):
+                s = 0.0
+                for c in range(nj):
+                    s += bc[j, c, m + 1] * u[idx[j, c]]
+                s = s - a[j, m + 1] * acc
+                if m + 1 < L - 1:
+                    s += z[j, m + 1]
+                z[j, m] = s
+
+    return general
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -563,18 +596,22 @@ def _closed_loop(
 
 
 def _filter_arrays(f: LinearFilter, z0: FloatArray) -> tuple[Any, ...]:
-    """A filter's coefficients in the compact layout of :func:`_lf_step`, its denominators and a copy of its state."""
+    """A filter's coefficients in a layout of :func:`_lf_step`, its denominators and a copy of its state."""
     b = np.asarray(f.b, dtype=float)
     n_out, n_in, L = b.shape
-    idx = np.zeros((n_out, n_in), dtype=np.int64)
+    nonzero = [np.flatnonzero(np.any(b[j] != 0.0, axis=1)) for j in range(n_out)]
+    unrolled = max(nz.size for nz in nonzero) <= 2 and L in (2, 3)
+    width = 2 if unrolled else n_in
+    idx = np.zeros((n_out, width), dtype=np.int64)
     cnt = np.zeros(n_out, dtype=np.int64)
-    bc = np.zeros((n_out, n_in, L))
-    for j in range(n_out):
-        nz = np.flatnonzero(np.any(b[j] != 0.0, axis=1))
+    bc = np.zeros((n_out, width, L))
+    for j, nz in enumerate(nonzero):
         cnt[j] = nz.size
         idx[j, : nz.size] = nz
+        idx[j, nz.size :] = nz[0] if nz.size else 0  # an unused slot: coefficients 0 on an input that is there
         bc[j, : nz.size] = b[j, nz]
-    return bc, np.ascontiguousarray(f.a, dtype=float), np.array(z0, dtype=float, order="C"), idx, cnt
+    coefficients = bc.reshape(n_out, 2 * L) if unrolled else bc  # (n_out, 2 L): bc[j, c L + m]
+    return coefficients, np.ascontiguousarray(f.a, dtype=float), np.array(z0, dtype=float, order="C"), idx, cnt
 
 
 def _segments(setup: SimSetup) -> list[Plant]:

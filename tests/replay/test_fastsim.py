@@ -187,3 +187,42 @@ def test_kernel_refuses_a_wrong_log_buffer() -> None:
     args, _ = fastsim.kernel_inputs(setup)
     with pytest.raises(ValueError, match="out must be"):
         fastsim._closed_loop(*args, np.empty((fastsim.N_COLUMNS, setup.n)))
+
+
+def test_filter_step_layouts_equal_the_reference() -> None:
+    """The compiled filter step in both of :func:`fastsim._filter_arrays`' layouts — unrolled (at most two nonzero
+    numerators per output, order 1 or 2: every filter of the profiles) and general (more inputs, higher order) —
+    against ``LinearFilter.step`` over a random record."""
+    from numba import njit
+
+    from replay.blocks.lti import LinearFilter
+
+    @njit(cache=False)
+    def run(bc: Any, a: Any, z: Any, idx: Any, cnt: Any, u: Any, y: Any) -> None:
+        for k in range(u.shape[0]):
+            fastsim._lf_step(bc, a, z, idx, cnt, u[k], y[k])
+
+    rng = np.random.default_rng(7)
+    # (b, a): a 2nd-order MISO bank with one and two inputs per output, a 1st-order SISO bank, a 3rd-order one
+    # with three inputs on an output (general layout), each stable
+    b2 = np.zeros((3, 4, 3))
+    b2[0, 1], b2[1, [0, 3]], b2[2, 2] = [0.1, 0.2, 0.05], [[0.3, -0.1, 0.0], [0.02, 0.0, 0.01]], [1.0, -1.0, 0.0]
+    a2 = np.tile([1.0, -1.6, 0.64], (3, 1))
+    b1 = np.zeros((2, 2, 2))
+    b1[0, 0], b1[1, 1] = [0.5, 0.5], [0.03, 0.0]
+    a1 = np.tile([1.0, -0.97], (2, 1))
+    b3 = rng.normal(size=(2, 3, 4))
+    a3 = np.tile([1.0, -1.5, 0.7, -0.1], (2, 1))
+    for b, a, layout in ((b2, a2, 2), (b1, a1, 2), (b3, a3, 3)):
+        f = LinearFilter(b=b, a=a, dt=1e-3, method="test")
+        u = rng.normal(size=(200, f.n_in))
+        z0 = rng.normal(size=(f.n_out, a.shape[1] - 1))
+        bc, aa, z, idx, cnt = fastsim._filter_arrays(f, z0)
+        assert bc.ndim == layout
+        y = np.empty((u.shape[0], f.n_out))
+        run(bc, aa, z, idx, cnt, u, y)
+        state, expected = z0.copy(), np.empty_like(y)
+        for k in range(u.shape[0]):
+            state, expected[k] = f.step(state, u[k])
+        np.testing.assert_allclose(y, expected, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(z, state, rtol=1e-12, atol=1e-12)
