@@ -8,7 +8,7 @@ What is measured (all in one process, ``--repeat`` times each; the table shows m
 
     * ``numba``: a ``--minutes`` run (600 000 samples for 10 minutes), split into ``prepare`` (controller
       discretization, inputs, sensor noise drawn up front: ``replay.sim.prepare``), the compiled loop writing into
-      a fresh log buffer (what ``simulate`` does; the first touch of the ~670 MB buffer is in it), the same loop into
+      a fresh log buffer (what ``simulate`` does; the first touch of the ~330 MB buffers is in it), the same loop into
       an already-touched buffer (the loop's own speed), and ``simulate(engine="numba")`` end to end;
     * ``python``: ``simulate(engine="python")`` on the first ``--python-seconds`` of the same inputs, scaled to the
       long run by its sample count (the reference is ~1 ms per sample, so the long run itself would take ~10 min).
@@ -107,11 +107,13 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     t_prep, _, setup = _median_time(lambda: prepare(params, seconds, seed=args.seed, **kw), args.repeat)
     assert isinstance(setup, SimSetup)
     loop: Any = fastsim._closed_loop
-    touched = np.zeros((n, fastsim.N_COLUMNS))
-    touched.fill(0.0)
+    touched = fastsim.log_buffers(n, setup.plant.pose_every)
+    for buf in touched:
+        buf.fill(0.0)
 
-    def kernel(out: FloatArray | None) -> None:
-        loop(*fastsim.kernel_inputs(setup)[0], np.empty((n, fastsim.N_COLUMNS)) if out is None else out)
+    def kernel(out: tuple[FloatArray, FloatArray] | None) -> None:
+        buffers = fastsim.log_buffers(n, setup.plant.pose_every) if out is None else out
+        loop(*fastsim.kernel_inputs(setup)[0], *buffers)
 
     t_fresh, _, _ = _median_time(lambda: kernel(None), args.repeat)
     t_warm, _, _ = _median_time(lambda: kernel(touched), args.repeat)
@@ -141,7 +143,7 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
         "compile_s": compile_s,
         "max_rel_dev": _max_rel(nb_short, py),
         "sim_times": sim_times,
-        "log_mb": fastsim.N_COLUMNS * n * 8 / 1e6,
+        "log_mb": sum(b.nbytes for b in touched) / 1e6,
     }
     return rows, result, info
 

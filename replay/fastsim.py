@@ -20,6 +20,7 @@ Use it through ``simulate(..., engine="numba")`` (or ``"auto"``); :func:`run_set
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
@@ -72,14 +73,25 @@ SIGNALS: tuple[tuple[str, int], ...] = (
 )
 """Names and widths of :attr:`SimResult.signals`, in the reference's order (``Controller.step``, then the plant)."""
 
-DERIVED: frozenset[str] = frozenset(
-    {"u_tdob", "u_rdob", "u_admittance", "u_translational", "u_rotational", "human", "mass", "com"}
-)
-"""Signals the loop does not store: the blocks' input vectors are concatenations of logged signals (the DOBs see the
-wrench applied one sample earlier), ``human`` is the run's input and ``mass``/``com`` are constant per cargo segment.
-:func:`run_setup` assembles them on first access (:class:`_Signals`), so a 10-minute run touches ~30 % less memory."""
+FRAMES: tuple[tuple[str, int], ...] = (("meas_position", 3), ("meas_velocity", 3))
+"""Signals that change once per motion-capture frame (the delayed pose plus that frame's noise): the loop stores
+them once per frame, in a (frames, 6) buffer, and they are repeated to every sample on first access."""
 
-LOGGED: tuple[tuple[str, int], ...] = tuple((name, w) for name, w in SIGNALS if name not in DERIVED)
+DERIVED: frozenset[str] = frozenset(
+    {"u_tdob", "u_rdob", "u_admittance", "u_translational", "u_rotational", "human", "mass", "com",
+     "w_hat", "wrench_cmd", "external", "gyro", "meas_euler"}
+)  # fmt: skip
+"""Signals the loop does not store, because the stored ones give them exactly, with the same floating-point
+operations in the same order: the blocks' input vectors are concatenations of logged signals (the DOBs see the
+wrench applied one sample earlier); ``w_hat`` (Eq. 8) is read off ``e_f_hat`` and ``e_t_hat``, ``wrench_cmd``
+(Eq. 4) is ``F* - E_f_hat`` and ``T* - E_t_hat``; ``external`` is the run's input plus the tether's tension along
+its direction; ``gyro`` and ``meas_euler`` are the true rate and attitude plus bias and the run's noise; ``human``
+is the run's input and ``mass``/``com`` are constant per cargo segment. :func:`run_setup` assembles them on first
+access (:class:`_Signals`): a 10-minute run touches ~50 % less memory than one that stored every signal."""
+
+LOGGED: tuple[tuple[str, int], ...] = tuple(
+    (name, w) for name, w in SIGNALS if name not in DERIVED and name not in dict(FRAMES)
+)
 
 
 
@@ -93,8 +105,8 @@ def _offsets() -> tuple[int, ...]:
 
 # first column of each stored signal in the (n, N_COLUMNS) log buffer (compile-time constants for numba)
 (
-    O_E_F, O_E_T, O_W_HAT, O_REF, O_Y_TC, O_Y_RC, O_WCMD, O_WAPP, O_THRUST_CMD, O_TILT_CMD, O_SAT, O_POS, O_VEL,
-    O_EULER, O_OMEGA, O_EXT, O_TENSION, O_THRUST, O_TILT, O_F_IMU, O_GYRO, O_M_EULER, O_M_POS, O_M_VEL, N_COLUMNS,
+    O_E_F, O_E_T, O_REF, O_Y_TC, O_Y_RC, O_WAPP, O_THRUST_CMD, O_TILT_CMD, O_SAT, O_POS, O_VEL, O_EULER, O_OMEGA,
+    O_TENSION, O_THRUST, O_TILT, O_F_IMU, N_COLUMNS,
 ) = _offsets()  # fmt: skip
 
 # -- blocks ----------------------------------------------------------------------------------------------------------
@@ -404,6 +416,7 @@ def _closed_loop(
     noise_std: Any,  # (15,) their standard deviations, NOISE_LAYOUT order
     pulley: Any,  # on (1/0), mass, drop, gravity, direction (3)
     out: Any,  # (n, N_COLUMNS) log: one row per sample (contiguous writes), signal columns at O_*
+    frames: Any,  # (ceil(n / pose_every), 6) meas_position, meas_velocity of each pose frame
 ) -> None:
     (tdb, tda, tdz, tdi, tdn, rdb, rda, rdz, rdi, rdn, avb, ava, avz, avi, avn, apb, apa, apz, api, apn,
      ppb, ppa, ppz, ppi, ppn, pvb, pva, pvz, pvi, pvn, rab, raa, raz, rai, ran,
@@ -411,6 +424,8 @@ def _closed_loop(
     n = human.shape[0]
     if out.shape[0] != n or out.shape[1] != N_COLUMNS:  # no bounds checks below: refuse a wrong log buffer
         raise ValueError("out must be (n, N_COLUMNS)")
+    if frames.shape[0] != (n + pose_every - 1) // pose_every or frames.shape[1] != 6:
+        raise ValueError("frames must be (ceil(n / pose_every), 6)")
     handle_arm, adm_on, m_bar, g_ctrl = ctrl_f[0], ctrl_f[1] != 0.0, ctrl_f[2], ctrl_f[3]
     g, h, a_m, a_s, dt = plant_f[0], plant_f[1], plant_f[2], plant_f[3], plant_f[4]
     c_m, c_s = plant_f[5], plant_f[6]
@@ -539,7 +554,6 @@ def _closed_loop(
         for i in range(3):
             out[k, O_E_F + i] = e_f[i]
             out[k, O_E_T + i] = e_t[i]
-        out[k, O_W_HAT], out[k, O_W_HAT + 1], out[k, O_W_HAT + 2], out[k, O_W_HAT + 3] = wh0, wh1, wh2, wh3
         for i in range(4):
             out[k, O_REF + i] = ref[i]
             out[k, O_REF + 4 + i] = v_w[i]
@@ -557,17 +571,15 @@ def _closed_loop(
         out[k, O_Y_TC + 6], out[k, O_Y_TC + 7], out[k, O_Y_TC + 8] = fb[0], fb[1], fb[2]
         out[k, O_Y_RC + 3], out[k, O_Y_RC + 4], out[k, O_Y_RC + 5] = tq0, tq1, tq2
         for i in range(6):
-            out[k, O_WCMD + i] = wcmd[i]
             out[k, O_WAPP + i] = wa[i]
         out[k, O_SAT] = sat
         out[k, O_EULER], out[k, O_EULER + 1], out[k, O_EULER + 2] = te0, te1, te2
-        out[k, O_EXT], out[k, O_EXT + 1], out[k, O_EXT + 2] = ex0, ex1, ex2
         out[k, O_TENSION] = tension
         out[k, O_F_IMU], out[k, O_F_IMU + 1], out[k, O_F_IMU + 2] = f0, f1, f2
-        out[k, O_GYRO], out[k, O_GYRO + 1], out[k, O_GYRO + 2] = g0, g1, g2
-        out[k, O_M_EULER], out[k, O_M_EULER + 1], out[k, O_M_EULER + 2] = me0, me1, me2
-        out[k, O_M_POS], out[k, O_M_POS + 1], out[k, O_M_POS + 2] = mp0, mp1, mp2
-        out[k, O_M_VEL], out[k, O_M_VEL + 1], out[k, O_M_VEL + 2] = mv0, mv1, mv2
+        if k % pose_every == 0:  # the same until the frame's last sample (pose_buf moves after it)
+            fr = k // pose_every
+            frames[fr, 0], frames[fr, 1], frames[fr, 2] = mp0, mp1, mp2
+            frames[fr, 3], frames[fr, 4], frames[fr, 5] = mv0, mv1, mv2
         vp0, vp1, vp2 = s[3], s[4], s[5]
         # plant (Plant.step): commands held, RK4 sub-steps with the actuators' mean over each (motor, servo lags)
         for sub in range(substeps):
@@ -707,11 +719,15 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
 
 class _Signals(Mapping[str, FloatArray]):
     """:attr:`SimResult.signals` of a compiled run: the stored signals as views of the log buffer, and the
-    :data:`DERIVED` ones assembled (and kept) on first access, in :data:`SIGNALS` order."""
+    :data:`DERIVED` and :data:`FRAMES` ones assembled (and kept) on first access, in :data:`SIGNALS` order."""
 
     def __init__(self, stored: dict[str, FloatArray], derive: dict[str, Callable[[], FloatArray]]) -> None:
         self._values = stored
         self._derive = derive
+
+    def derive(self, derive: dict[str, Callable[[], FloatArray]]) -> None:
+        """Add how to assemble signals (functions that may read this mapping)."""
+        self._derive.update(derive)
 
     def __getitem__(self, name: str) -> FloatArray:
         if name not in self._values:
@@ -727,46 +743,97 @@ class _Signals(Mapping[str, FloatArray]):
         return len(SIGNALS)
 
 
-def _derivations(setup: SimSetup, sig: dict[str, FloatArray], wrench0: FloatArray, plants: list[Plant],
-                 seg_start: NDArray[np.int64]) -> dict[str, Callable[[], FloatArray]]:
-    """How each :data:`DERIVED` signal follows from the stored ones, as ``Controller.step`` packs them."""
+def _derivations(setup: SimSetup, get: Callable[[str], FloatArray], frames: FloatArray, wrench0: FloatArray,
+                 plants: list[Plant], seg_start: NDArray[np.int64]) -> dict[str, Callable[[], FloatArray]]:  # fmt: skip
+    """How each :data:`DERIVED` and :data:`FRAMES` signal follows from the stored ones, in the loop's operations.
+    ``get`` reads a signal of the run (each is assembled once, when first read)."""
     n = setup.n
-    admittance = setup.controller.admittance
+    ctrl = setup.controller
+    admittance = ctrl.admittance
+    noise, plant = setup.noise, setup.plant
+    pose_every = noise.every
 
     def applied_before() -> FloatArray:  # the wrench applied at k-1; the first sample sees the initial one
-        return np.vstack([wrench0[None, :], sig["wrench_applied"][:-1]])
+        return np.vstack([wrench0[None, :], get("wrench_applied")[:-1]])
 
     def per_segment(values: FloatArray) -> FloatArray:
         seg = np.searchsorted(seg_start, np.arange(n), side="right")
         out: FloatArray = values[seg]
         return out
 
+    def w_hat() -> FloatArray:  # Eq. (8): f_x, f_y from E_f_hat, f_z = -E_t_hat_y / arm, yaw torque
+        e_f, e_t = get("e_f_hat"), get("e_t_hat")
+        return np.column_stack([e_f[:, 0], e_f[:, 1], -e_t[:, 1] / ctrl.handle_arm, e_t[:, 2]])
+
+    def wrench_cmd() -> FloatArray:  # Eq. (4): F_tilde = F* - E_f_hat, T_tilde = T* - E_t_hat
+        force = get("y_translational")[:, 6:9] - get("e_f_hat")
+        return np.hstack([force, get("y_rotational")[:, 3:6] - get("e_t_hat")])
+
+    def external() -> FloatArray:  # the input force plus the tether, world NED
+        if setup.pulley is None:
+            return np.array(setup.external, dtype=float)
+        direction = np.asarray(setup.pulley.direction, dtype=float)
+        out: FloatArray = np.asarray(setup.external, dtype=float) + get("tension") * direction
+        return out
+
+    def gyro() -> FloatArray:  # Plant.measure: rate + bias + noise
+        out: FloatArray = (get("omega") + np.asarray(plant.gyro_bias, dtype=float)) + noise.imu[:, 3:6] * noise.std[3:6]
+        return out
+
+    def meas_euler() -> FloatArray:  # Plant.measure: attitude + noise
+        return get("euler") + noise.imu[:, 6:9] * noise.std[6:9]
+
+    def per_frame(cols: slice) -> Callable[[], FloatArray]:  # the frame's value at each of its samples
+        return lambda: np.repeat(frames[:, cols], pose_every, axis=0)[:n]
+
     return {
-        "u_tdob": lambda: np.hstack([sig["f_imu"], applied_before()[:, :3]]),
-        "u_rdob": lambda: np.hstack([sig["gyro"], applied_before()[:, 3:]]),
-        "u_admittance": lambda: np.hstack([sig["w_hat"] if admittance else np.zeros((n, 4)),
-                                           sig["meas_euler"][:, 2:3]]),
-        "u_translational": lambda: np.hstack([sig["reference"][:, :3], sig["meas_position"], sig["meas_velocity"],
-                                              sig["meas_euler"]]),
-        "u_rotational": lambda: np.hstack([sig["reference"][:, 3:4], sig["meas_euler"], sig["gyro"]]),
+        "w_hat": w_hat,
+        "wrench_cmd": wrench_cmd,
+        "external": external,
+        "gyro": gyro,
+        "meas_euler": meas_euler,
+        "meas_position": per_frame(slice(0, 3)),
+        "meas_velocity": per_frame(slice(3, 6)),
+        "u_tdob": lambda: np.hstack([get("f_imu"), applied_before()[:, :3]]),
+        "u_rdob": lambda: np.hstack([get("gyro"), applied_before()[:, 3:]]),
+        "u_admittance": lambda: np.hstack([get("w_hat") if admittance else np.zeros((n, 4)),
+                                           get("meas_euler")[:, 2:3]]),
+        "u_translational": lambda: np.hstack([get("reference")[:, :3], get("meas_position"), get("meas_velocity"),
+                                              get("meas_euler")]),
+        "u_rotational": lambda: np.hstack([get("reference")[:, 3:4], get("meas_euler"), get("gyro")]),
         "human": lambda: np.array(setup.human, dtype=float),
         "mass": lambda: per_segment(np.array([[p.mass] for p in plants], dtype=float)),
         "com": lambda: per_segment(np.array([p.com for p in plants], dtype=float)),
     }
 
 
+def log_buffers(n: int, pose_every: int) -> tuple[FloatArray, FloatArray]:
+    """Empty buffers for the compiled loop: the log (n, N_COLUMNS), a row per sample, and the pose frames
+    (ceil(n / pose_every), 6)."""
+    return np.empty((n, N_COLUMNS)), np.empty((-(-n // pose_every), 6))
+
+
 def run_setup(setup: SimSetup) -> SimResult:
     """Run :class:`SimSetup` through the compiled loop; the same :class:`SimResult` as ``replay.sim.run_python``."""
     args, plants = kernel_inputs(setup)
     n = setup.n
-    log = np.empty((n, N_COLUMNS))  # one row per step: the loop writes each step's signals contiguously
+    log, frames = log_buffers(n, setup.plant.pose_every)  # the loop writes each step's signals contiguously
     loop: Any = _closed_loop  # a numba dispatcher
-    loop(*args, log)
+    loop(*args, log, frames)
     # each stored signal a disjoint (n, width) view of the log
     bounds = _offsets()
     stored = {name: log[:, bounds[i] : bounds[i] + width] for i, (name, width) in enumerate(LOGGED)}
-    derive = _derivations(setup, stored, args[8], plants, args[9])
-    return SimResult(np.arange(n, dtype=float) * setup.dt, _Signals(dict(stored), derive), plants[-1])
+    signals = _Signals(dict(stored), {})
+    ref = weakref.ref(signals)  # the derivations read the mapping that holds them: no reference cycle, so a
+    # released result frees its log at once (a cycle would keep it until the garbage collector runs)
+
+    def get(name: str) -> FloatArray:
+        owner = ref()
+        assert owner is not None  # only the mapping calls its derivations
+        return owner[name]
+
+    signals.derive(_derivations(setup, get, frames, args[8], plants, args[9]))
+    return SimResult(np.arange(n, dtype=float) * setup.dt, signals, plants[-1])
 
 
 def warm_up() -> None:

@@ -185,8 +185,11 @@ def test_kernel_refuses_a_wrong_log_buffer() -> None:
 
     setup = prepare(load_profile("paper"), 0.01)
     args, _ = fastsim.kernel_inputs(setup)
+    log, frames = fastsim.log_buffers(setup.n, setup.plant.pose_every)
     with pytest.raises(ValueError, match="out must be"):
-        fastsim._closed_loop(*args, np.empty((fastsim.N_COLUMNS, setup.n)))
+        fastsim._closed_loop(*args, np.empty((fastsim.N_COLUMNS, setup.n)), frames)
+    with pytest.raises(ValueError, match="frames must be"):
+        fastsim._closed_loop(*args, log, np.empty((frames.shape[0] - 1, 6)))
 
 
 def test_filter_step_layouts_equal_the_reference() -> None:
@@ -226,3 +229,21 @@ def test_filter_step_layouts_equal_the_reference() -> None:
             state, expected[k] = f.step(state, u[k])
         np.testing.assert_allclose(y, expected, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(z, state, rtol=1e-12, atol=1e-12)
+
+
+def test_a_released_result_frees_its_log_at_once(paper: Params) -> None:
+    """The derived signals read the mapping that holds them without a reference cycle, so dropping a result frees
+    its log buffer right away, not at the next garbage collection (a loop of long runs would otherwise keep several
+    logs alive and touch fresh memory for each)."""
+    import gc
+    import weakref
+
+    result = fastsim.run_setup(prepare(paper, 0.05, human=lambda t: [0.0, 5.0, 0.0, 0.0, 0.0, 0.0]))
+    assert result.signals["u_tdob"].shape == (50, 6)  # derived signals that read derived ones (gyro) work
+    log = weakref.ref(result.signals["f_imu"].base)
+    gc.disable()
+    try:
+        del result
+        assert log() is None
+    finally:
+        gc.enable()
