@@ -20,6 +20,7 @@ Use it through ``simulate(..., engine="numba")`` (or ``"auto"``); :func:`run_set
 from __future__ import annotations
 
 import math
+import mmap
 import weakref
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
@@ -807,10 +808,33 @@ def _derivations(setup: SimSetup, get: Callable[[str], FloatArray], frames: Floa
     }
 
 
+SMALL_PAGES_FROM = 64 << 20
+"""Log buffers of at least this many bytes are mapped with small pages (:func:`empty_small_pages`)."""
+
+
+def empty_small_pages(shape: tuple[int, ...]) -> FloatArray:
+    """``np.empty(shape)`` of float64 in anonymous memory that the kernel backs with base (4 KB) pages.
+
+    numpy asks for transparent huge pages for every large array (``madvise(MADV_HUGEPAGE)``). On this project's
+    KVM guests the first touch of huge pages in a process is slow and erratic — the guest must find or compact
+    2 MB blocks that the host has to back: 0.5-1.4 s for a 10-minute log of 330 MB in a new process, 0.07 s once
+    freed huge pages are recycled — while base pages cost ~0.12 s every time. The simulator writes its log once,
+    in order, so it has no use for huge pages' fewer TLB misses; a predictable first call is worth more. Small
+    buffers, and systems without ``MADV_NOHUGEPAGE``, get plain ``np.empty``. The memory is unmapped when the
+    last array on it is released."""
+    nbytes = math.prod(shape) * 8
+    if nbytes < SMALL_PAGES_FROM or not hasattr(mmap, "MADV_NOHUGEPAGE"):
+        return np.empty(shape)
+    mm = mmap.mmap(-1, nbytes, flags=mmap.MAP_PRIVATE | mmap.MAP_ANONYMOUS)
+    mm.madvise(mmap.MADV_NOHUGEPAGE)
+    out: FloatArray = np.frombuffer(mm, dtype=np.float64).reshape(shape)
+    return out
+
+
 def log_buffers(n: int, pose_every: int) -> tuple[FloatArray, FloatArray]:
-    """Empty buffers for the compiled loop: the log (n, N_COLUMNS), a row per sample, and the pose frames
-    (ceil(n / pose_every), 6)."""
-    return np.empty((n, N_COLUMNS)), np.empty((-(-n // pose_every), 6))
+    """Empty buffers for the compiled loop: the log (n, N_COLUMNS), a row per sample (small pages when large:
+    :func:`empty_small_pages`), and the pose frames (ceil(n / pose_every), 6)."""
+    return empty_small_pages((n, N_COLUMNS)), np.empty((-(-n // pose_every), 6))
 
 
 def run_setup(setup: SimSetup) -> SimResult:

@@ -247,3 +247,43 @@ def test_a_released_result_frees_its_log_at_once(paper: Params) -> None:
         assert log() is None
     finally:
         gc.enable()
+
+
+def _vm_flags(address: int) -> list[str]:
+    """The VmFlags of the mapping that starts at ``address``, from /proc/self/smaps (Linux)."""
+    from pathlib import Path
+
+    flags, inside = [], False
+    for line in Path("/proc/self/smaps").read_text().splitlines():
+        head = line.split(" ", 1)[0]
+        if "-" in head and not head.endswith(":"):  # a mapping's first line: start-end perms ...
+            inside = int(head.split("-")[0], 16) == address
+        elif inside and line.startswith("VmFlags:"):
+            flags = line.split()[1:]
+    return flags
+
+
+def test_large_log_buffers_use_small_pages(monkeypatch: pytest.MonkeyPatch, paper: Params) -> None:
+    """A large log buffer is anonymous memory advised against huge pages (see ``empty_small_pages``): writable,
+    C-contiguous, page-aligned float64 that the compiled loop writes into, unmapped when released; small ones are
+    plain arrays."""
+    import mmap
+    import sys
+    import weakref
+
+    assert fastsim.empty_small_pages((10, 3)).base is None  # small: np.empty
+    monkeypatch.setattr(fastsim, "SMALL_PAGES_FROM", 1 << 16)
+    log, frames = fastsim.log_buffers(2000, 5)
+    assert log.shape == (2000, fastsim.N_COLUMNS) and frames.shape == (400, 6)
+    assert log.flags.c_contiguous and log.flags.writeable and log.dtype == np.float64
+    log[:] = 1.5
+    assert float(log.sum()) == 1.5 * log.size
+    if sys.platform.startswith("linux"):
+        assert isinstance(log.base.base.obj, mmap.mmap) and log.ctypes.data % mmap.PAGESIZE == 0
+        assert "nh" in _vm_flags(log.ctypes.data)  # MADV_NOHUGEPAGE on its mapping
+    result = fastsim.run_setup(prepare(paper, 2.0))  # the loop writes into such a buffer
+    owner = result.signals["f_imu"].base
+    assert owner is not None and not owner.flags.owndata
+    gone = weakref.ref(owner)
+    del result, owner
+    assert gone() is None
