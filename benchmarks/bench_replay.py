@@ -9,7 +9,9 @@ What is measured (all in one process, ``--repeat`` times each; the table shows m
     * ``numba``: a ``--minutes`` run (600 000 samples for 10 minutes), split into ``prepare`` (controller
       discretization, inputs, sensor noise drawn up front: ``replay.sim.prepare``), the compiled loop writing into
       a fresh log buffer (what ``simulate`` does; the first touch of the ~330 MB buffers is in it), the same loop into
-      an already-touched buffer (the loop's own speed), and ``simulate(engine="numba")`` end to end;
+      an already-touched buffer (the loop's own speed), ``simulate(engine="numba")`` end to end, and the same call
+      once in each of ``--fresh-processes`` new Python processes (after their imports and loading the compiled
+      loop: what a command-line run pays, all its memory fresh);
     * ``python``: ``simulate(engine="python")`` on the first ``--python-seconds`` of the same inputs, scaled to the
       long run by its sample count (the reference is ~1 ms per sample, so the long run itself would take ~10 min).
 
@@ -120,6 +122,7 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     t_sim, sim_times, result = _median_time(
         lambda: simulate(params, seconds, seed=args.seed, engine="numba", **kw), args.repeat
     )
+    first_times = [_first_call_in_new_process(args) for _ in range(args.fresh_processes)]
 
     n_py = round(args.python_seconds * params.loop.rate_hz)
     kw_py = {**kw, "human": kw["human"][:n_py], "external": None if kw["external"] is None else kw["external"][:n_py]}
@@ -133,6 +136,8 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
         {"what": "numba: compiled loop, fresh log buffer", "samples": n, "s": t_fresh},
         {"what": "numba: compiled loop, touched log buffer", "samples": n, "s": t_warm},
         {"what": "numba: simulate() end to end", "samples": n, "s": t_sim},
+        *([{"what": f"numba: simulate() end to end, first call in a new process (median of {len(first_times)})",
+            "samples": n, "s": statistics.median(first_times)}] if first_times else []),
         {"what": f"python: simulate() on {args.python_seconds:g} s", "samples": n_py, "s": t_py},
         {"what": f"python: scaled to {args.minutes:g} min", "samples": n, "s": n / py_rate, "scaled": True},
     ]
@@ -143,9 +148,27 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
         "compile_s": compile_s,
         "max_rel_dev": _max_rel(nb_short, py),
         "sim_times": sim_times,
+        "first_times": first_times,
         "log_mb": sum(b.nbytes for b in touched) / 1e6,
     }
     return rows, result, info
+
+
+def _first_call_in_new_process(args: argparse.Namespace) -> float:
+    """Seconds of one ``simulate()`` (the same run) in a new Python process, after its imports and loading the
+    compiled loop: what a command-line run pays, the process's memory all fresh."""
+    import subprocess
+
+    code = (
+        "import sys, time; sys.path.insert(0, sys.argv[1]); from benchmarks.bench_replay import _inputs; "
+        "from replay import fastsim; from replay.params import load_profile; from replay.sim import simulate; "
+        "fastsim.warm_up(); p = load_profile('paper'); s = 60.0 * float(sys.argv[2]); "
+        "kw = _inputs(p, sys.argv[3], s); t0 = time.perf_counter(); "
+        "simulate(p, s, seed=int(sys.argv[4]), engine='numba', **kw); print(time.perf_counter() - t0)"
+    )
+    out = subprocess.run([sys.executable, "-c", code, str(ROOT), str(args.minutes), args.scenario, str(args.seed)],
+                         check=True, capture_output=True, text=True)  # fmt: skip
+    return float(out.stdout.strip().splitlines()[-1])
 
 
 # -- (b) estimator -----------------------------------------------------------------------------------------------------
@@ -255,10 +278,12 @@ def markdown(args: argparse.Namespace, sim: list[dict[str, Any]], sim_info: dict
         lines.append(f"| {r['what']} | {r['samples']:,} | {t} | {r['steps_per_s'] / 1e6:.3f} M | "
                      f"{r['vs_python']:,.0f}x |")  # fmt: skip
     first = ", ".join(f"{x:.2f}" for x in sim_info["sim_times"])
+    fresh = ", ".join(f"{x:.2f}" for x in sim_info["first_times"])
     lines += [
         "",
         f"numba `simulate()` end to end, every repeat: {first} s (a first call touches fresh memory for its ~"
-        f"{sim_info['log_mb']:.0f} MB log; later ones reuse the memory of the released result).",
+        f"{sim_info['log_mb']:.0f} MB log; later ones reuse the memory of the released result)"
+        + (f"; the first call in each of {len(sim_info['first_times'])} new processes: {fresh} s." if fresh else "."),
         "",
         f"numba vs python on the {args.python_seconds:g} s run: max deviation {sim_info['max_rel_dev']:.1e} "
         "(relative to each signal's largest magnitude).",
@@ -290,6 +315,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="repeats of every measurement, median shown (3)")
     ap.add_argument("--scenario", default="exp3-cargo", choices=sorted(SCENARIOS), help="human wrench (exp3-cargo)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--fresh-processes", type=int, default=5,
+                    help="new processes timing a first simulate() call each (5; 0 skips)")  # fmt: skip
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
     args = ap.parse_args(argv)
     if args.repeat < 1:

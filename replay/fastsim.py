@@ -808,8 +808,9 @@ def _derivations(setup: SimSetup, get: Callable[[str], FloatArray], frames: Floa
     }
 
 
-SMALL_PAGES_FROM = 64 << 20
-"""Log buffers of at least this many bytes are mapped with small pages (:func:`empty_small_pages`)."""
+SMALL_PAGES_FROM = 4 << 20
+"""Log buffers of at least this many bytes are mapped with small pages (:func:`empty_small_pages`): the size from
+which numpy asks for huge pages."""
 
 
 def empty_small_pages(shape: tuple[int, ...]) -> FloatArray:
