@@ -1,5 +1,5 @@
 """The closed loop of :mod:`replay.sim` compiled with numba: same plant, controller, sensors, cargo events, external
-force and pulley, at ~1 µs per control sample instead of ~1 ms.
+force and pulley, at ~0.5 µs per control sample instead of ~1 ms.
 
 Nothing here holds a gain or a coefficient. :func:`kernel_inputs` reads every number from the objects the Python
 reference steps through: the discrete ``b``/``a`` arrays of each block's :class:`~replay.blocks.lti.LinearFilter`

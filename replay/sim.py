@@ -13,7 +13,7 @@ Everything logged is a time series with rows = samples, so every block can be re
 
 Two engines run this loop (``simulate(..., engine=)``): :func:`run_python`, the reference, steps the blocks and
 :class:`~replay.plant.Plant` in Python (~1 ms per sample); :mod:`replay.fastsim` is the same loop compiled with numba
-(~1 µs per sample), its coefficients read from the same block objects. Both consume one :class:`SimSetup` (inputs as
+(~0.5 µs per sample), its coefficients read from the same block objects. Both consume one :class:`SimSetup` (inputs as
 arrays, sensor noise drawn up front), so they agree to rounding, noise included.
 """
 
@@ -145,8 +145,10 @@ class SimResult:
     ``"tension"`` (N, 1) N; ``"mass"`` (N, 1) kg and ``"com"`` (N, 3) m body FRD (truth, cargo included); actual
     rotor ``"thrust"`` (N, 4) N and ``"tilt"`` (N, 4) rad; measured ``"f_imu"``, ``"gyro"``, ``"meas_euler"``,
     ``"meas_position"``, ``"meas_velocity"``. Row k holds the signals computed at ``t[k]``. The numba engine returns
-    the signals it stores as disjoint views of one row-per-step buffer and assembles the blocks' packed inputs,
-    ``human``, ``mass`` and ``com`` on first access (``replay.fastsim.DERIVED``): a read-only mapping either way."""
+    the signals it stores as disjoint views of one row-per-step buffer and assembles the others — the blocks' packed
+    inputs, what follows exactly from stored signals (``w_hat``, ``wrench_cmd``, ``external``, ``gyro``,
+    ``meas_euler``), the pose-frame signals and ``human``, ``mass``, ``com`` — on first access
+    (``replay.fastsim.DERIVED``, ``FRAMES``), equal bit for bit: a read-only mapping either way."""
 
     t: FloatArray
     signals: Mapping[str, FloatArray]
