@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import math
 import mmap
-import weakref
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
@@ -718,23 +717,24 @@ def kernel_inputs(setup: SimSetup) -> tuple[tuple[Any, ...], list[Plant]]:
     return args, plants
 
 
+Signals = Mapping[str, FloatArray]
+Derivation = Callable[[Signals], FloatArray]  # a derived signal from the run's signals
+
+
 class _Signals(Mapping[str, FloatArray]):
     """:attr:`SimResult.signals` of a compiled run: the stored signals as views of the log buffer, and the
     :data:`DERIVED` and :data:`FRAMES` ones assembled (and kept) on first access, in :data:`SIGNALS` order."""
 
-    def __init__(self, stored: dict[str, FloatArray], derive: dict[str, Callable[[], FloatArray]]) -> None:
+    def __init__(self, stored: dict[str, FloatArray], derive: dict[str, Derivation]) -> None:
         self._values = stored
-        self._derive = derive
-
-    def derive(self, derive: dict[str, Callable[[], FloatArray]]) -> None:
-        """Add how to assemble signals (functions that may read this mapping)."""
-        self._derive.update(derive)
+        self._derive = derive  # each is handed this mapping to read from: no reference cycle, so a released
+        # result frees its log at once (a cycle would keep it until the garbage collector runs)
 
     def __getitem__(self, name: str) -> FloatArray:
         if name not in self._values:
             if name not in self._derive:
                 raise KeyError(name)
-            self._values[name] = self._derive[name]()
+            self._values[name] = self._derive[name](self)
         return self._values[name]
 
     def __iter__(self) -> Iterator[str]:
@@ -744,48 +744,48 @@ class _Signals(Mapping[str, FloatArray]):
         return len(SIGNALS)
 
 
-def _derivations(setup: SimSetup, get: Callable[[str], FloatArray], frames: FloatArray, wrench0: FloatArray,
-                 plants: list[Plant], seg_start: NDArray[np.int64]) -> dict[str, Callable[[], FloatArray]]:  # fmt: skip
+def _derivations(setup: SimSetup, frames: FloatArray, wrench0: FloatArray, plants: list[Plant],
+                 seg_start: NDArray[np.int64]) -> dict[str, Derivation]:  # fmt: skip
     """How each :data:`DERIVED` and :data:`FRAMES` signal follows from the stored ones, in the loop's operations.
-    ``get`` reads a signal of the run (each is assembled once, when first read)."""
+    Each reads the run's signals from the mapping it is given (each assembled once, when first read)."""
     n = setup.n
     ctrl = setup.controller
     admittance = ctrl.admittance
     noise, plant = setup.noise, setup.plant
     pose_every = noise.every
 
-    def applied_before() -> FloatArray:  # the wrench applied at k-1; the first sample sees the initial one
-        return np.vstack([wrench0[None, :], get("wrench_applied")[:-1]])
+    def applied_before(sig: Signals) -> FloatArray:  # the wrench applied at k-1; the first sample sees the initial one
+        return np.vstack([wrench0[None, :], sig["wrench_applied"][:-1]])
 
     def per_segment(values: FloatArray) -> FloatArray:
         seg = np.searchsorted(seg_start, np.arange(n), side="right")
         out: FloatArray = values[seg]
         return out
 
-    def w_hat() -> FloatArray:  # Eq. (8): f_x, f_y from E_f_hat, f_z = -E_t_hat_y / arm, yaw torque
-        e_f, e_t = get("e_f_hat"), get("e_t_hat")
+    def w_hat(sig: Signals) -> FloatArray:  # Eq. (8): f_x, f_y from E_f_hat, f_z = -E_t_hat_y / arm, yaw torque
+        e_f, e_t = sig["e_f_hat"], sig["e_t_hat"]
         return np.column_stack([e_f[:, 0], e_f[:, 1], -e_t[:, 1] / ctrl.handle_arm, e_t[:, 2]])
 
-    def wrench_cmd() -> FloatArray:  # Eq. (4): F_tilde = F* - E_f_hat, T_tilde = T* - E_t_hat
-        force = get("y_translational")[:, 6:9] - get("e_f_hat")
-        return np.hstack([force, get("y_rotational")[:, 3:6] - get("e_t_hat")])
+    def wrench_cmd(sig: Signals) -> FloatArray:  # Eq. (4): F_tilde = F* - E_f_hat, T_tilde = T* - E_t_hat
+        force = sig["y_translational"][:, 6:9] - sig["e_f_hat"]
+        return np.hstack([force, sig["y_rotational"][:, 3:6] - sig["e_t_hat"]])
 
-    def external() -> FloatArray:  # the input force plus the tether, world NED
+    def external(sig: Signals) -> FloatArray:  # the input force plus the tether, world NED
         if setup.pulley is None:
             return np.array(setup.external, dtype=float)
         direction = np.asarray(setup.pulley.direction, dtype=float)
-        out: FloatArray = np.asarray(setup.external, dtype=float) + get("tension") * direction
+        out: FloatArray = np.asarray(setup.external, dtype=float) + sig["tension"] * direction
         return out
 
-    def gyro() -> FloatArray:  # Plant.measure: rate + bias + noise
-        out: FloatArray = (get("omega") + np.asarray(plant.gyro_bias, dtype=float)) + noise.imu[:, 3:6] * noise.std[3:6]
+    def gyro(sig: Signals) -> FloatArray:  # Plant.measure: rate + bias + noise
+        out: FloatArray = (sig["omega"] + np.asarray(plant.gyro_bias, dtype=float)) + noise.imu[:, 3:6] * noise.std[3:6]
         return out
 
-    def meas_euler() -> FloatArray:  # Plant.measure: attitude + noise
-        return get("euler") + noise.imu[:, 6:9] * noise.std[6:9]
+    def meas_euler(sig: Signals) -> FloatArray:  # Plant.measure: attitude + noise
+        return sig["euler"] + noise.imu[:, 6:9] * noise.std[6:9]
 
-    def per_frame(cols: slice) -> Callable[[], FloatArray]:  # the frame's value at each of its samples
-        return lambda: np.repeat(frames[:, cols], pose_every, axis=0)[:n]
+    def per_frame(cols: slice) -> Derivation:  # the frame's value at each of its samples
+        return lambda sig: np.repeat(frames[:, cols], pose_every, axis=0)[:n]
 
     return {
         "w_hat": w_hat,
@@ -795,16 +795,16 @@ def _derivations(setup: SimSetup, get: Callable[[str], FloatArray], frames: Floa
         "meas_euler": meas_euler,
         "meas_position": per_frame(slice(0, 3)),
         "meas_velocity": per_frame(slice(3, 6)),
-        "u_tdob": lambda: np.hstack([get("f_imu"), applied_before()[:, :3]]),
-        "u_rdob": lambda: np.hstack([get("gyro"), applied_before()[:, 3:]]),
-        "u_admittance": lambda: np.hstack([get("w_hat") if admittance else np.zeros((n, 4)),
-                                           get("meas_euler")[:, 2:3]]),
-        "u_translational": lambda: np.hstack([get("reference")[:, :3], get("meas_position"), get("meas_velocity"),
-                                              get("meas_euler")]),
-        "u_rotational": lambda: np.hstack([get("reference")[:, 3:4], get("meas_euler"), get("gyro")]),
-        "human": lambda: np.array(setup.human, dtype=float),
-        "mass": lambda: per_segment(np.array([[p.mass] for p in plants], dtype=float)),
-        "com": lambda: per_segment(np.array([p.com for p in plants], dtype=float)),
+        "u_tdob": lambda sig: np.hstack([sig["f_imu"], applied_before(sig)[:, :3]]),
+        "u_rdob": lambda sig: np.hstack([sig["gyro"], applied_before(sig)[:, 3:]]),
+        "u_admittance": lambda sig: np.hstack([sig["w_hat"] if admittance else np.zeros((n, 4)),
+                                           sig["meas_euler"][:, 2:3]]),
+        "u_translational": lambda sig: np.hstack([sig["reference"][:, :3], sig["meas_position"], sig["meas_velocity"],
+                                              sig["meas_euler"]]),
+        "u_rotational": lambda sig: np.hstack([sig["reference"][:, 3:4], sig["meas_euler"], sig["gyro"]]),
+        "human": lambda sig: np.array(setup.human, dtype=float),
+        "mass": lambda sig: per_segment(np.array([[p.mass] for p in plants], dtype=float)),
+        "com": lambda sig: per_segment(np.array([p.com for p in plants], dtype=float)),
     }
 
 
@@ -848,16 +848,7 @@ def run_setup(setup: SimSetup) -> SimResult:
     # each stored signal a disjoint (n, width) view of the log
     bounds = _offsets()
     stored = {name: log[:, bounds[i] : bounds[i] + width] for i, (name, width) in enumerate(LOGGED)}
-    signals = _Signals(dict(stored), {})
-    ref = weakref.ref(signals)  # the derivations read the mapping that holds them: no reference cycle, so a
-    # released result frees its log at once (a cycle would keep it until the garbage collector runs)
-
-    def get(name: str) -> FloatArray:
-        owner = ref()
-        assert owner is not None  # only the mapping calls its derivations
-        return owner[name]
-
-    signals.derive(_derivations(setup, get, frames, args[8], plants, args[9]))
+    signals = _Signals(dict(stored), _derivations(setup, frames, args[8], plants, args[9]))
     return SimResult(np.arange(n, dtype=float) * setup.dt, signals, plants[-1])
 
 
