@@ -1,11 +1,12 @@
 # Two entry points for a fresh machine (see README):
 #   make review   install the product and run the main job on the bundled default flight
-#   make test     install the test dependencies and run ruff, mypy and the test suite
+#   make test     install the test dependencies (Python packages, and Debian's chromium for the screenshot test
+#                 where the machine allows) and run ruff, mypy and the test suite
 PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: review test install install-dev lint bench baselines fuzz clean
+.PHONY: review test install install-dev browser lint bench baselines fuzz clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -17,6 +18,9 @@ install: $(BIN)/python
 install-dev: $(BIN)/python
 	$(BIN)/python -m pip install --quiet -e ".[dev]"
 
+browser:
+	bash scripts/ensure_browser.sh
+
 review: install
 	$(BIN)/palletrone-review
 
@@ -25,7 +29,7 @@ lint: install-dev
 	$(BIN)/mypy palletrone_logs
 	$(BIN)/mypy replay ident dashboards
 
-test: lint
+test: lint browser
 	$(BIN)/python -m pytest -q tests
 
 bench: install-dev
