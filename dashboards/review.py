@@ -10,14 +10,14 @@ file, a running viewer, or stdout (the Rerun importer).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import rerun as rr
 
-from palletrone_logs import FlightLog, load
+from palletrone_logs import FlightLog, OutputError, load
 from palletrone_logs.writers import atomic_path
 from replay.params import Params
 
@@ -80,22 +80,41 @@ def _closing(rec: rr.RecordingStream, timeout_s: float = 1e38) -> Iterator[rr.Re
         rec.disconnect()
 
 
+def _space_left(target: Path) -> str:
+    """What the file system holding ``target`` has left, for an error message."""
+    import shutil
+
+    try:
+        free = shutil.disk_usage(target.parent if str(target.parent) else ".").free
+    except OSError:
+        return "is the disk full?"
+    return f"{free / 2**20:.1f} MiB free on its file system" + (" (the disk is full)" if free < 2**20 else "")
+
+
 def write_review(data: ReviewData, out: str | Path, *, active: str = "Review", connect: str | None = None,
-                 recording_id: str | None = None, progress: Any = None) -> ReviewResult:
-    """Write the review of ``data`` to ``out`` (``.rrd``; written under a temporary name, renamed when complete),
-    with the ``active`` blueprint as the recording's default; also stream it to the viewer at ``connect``."""
+                 recording_id: str | None = None, progress: Any = None,
+                 inputs: Iterable[str | Path | None] = ()) -> ReviewResult:
+    """Write the review of ``data`` to ``out`` (``.rrd``; written under a temporary name, renamed when complete;
+    an existing directory or one of ``inputs`` is refused), with the ``active`` blueprint as the recording's default;
+    also stream it to the viewer at ``connect``."""
     target = Path(out)
     bp = blueprint(blueprint_name(active), replayed_reference="reference" not in data.log)
-    with atomic_path(target) as tmp:
+    with atomic_path(target, inputs=inputs) as tmp:
         rec = recording_stream(recording_id)
         sinks: list[Any] = [rr.FileSink(str(tmp))]
         if connect:
             sinks.append(rr.GrpcSink(connect))
-        rec.set_sinks(*sinks, default_blueprint=bp)  # the one blueprint store: never also send_blueprint
-        with _closing(rec, 60.0 if connect else 1e38):  # a viewer that went away must not hang us
-            if data.log.metadata.source_file:
-                rec.send_recording_name(Path(data.log.metadata.source_file).name)
-            result = log_to(rec, data, progress=progress)
+        try:
+            rec.set_sinks(*sinks, default_blueprint=bp)  # the one blueprint store: never also send_blueprint
+            with _closing(rec, 60.0 if connect else 1e38):  # a viewer that went away must not hang us
+                if data.log.metadata.source_file:
+                    rec.send_recording_name(Path(data.log.metadata.source_file).name)
+                result = log_to(rec, data, progress=progress)
+        except RuntimeError as err:  # Rerun's file sink failed (a full disk, the file gone): no partial .rrd
+            if not any(k in str(err) for k in ("File-writer", "Failed to write", "os error")):
+                raise
+            raise OutputError(target, f"cannot write the recording: Rerun's file writer stopped ({err}); "
+                                      f"{_space_left(target)}") from err
     result.out = target
     return result
 

@@ -32,12 +32,13 @@ import math
 import sys
 import time
 import xml.etree.ElementTree as ET
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from palletrone_logs import FlightLog, PalletroneError, clikit, load
+from palletrone_logs.outputs import check_output
 from palletrone_logs.writers import atomic_path
 from replay.params import Params, apply_overrides, load_profile
 
@@ -577,8 +578,9 @@ def format_outcome(o: FlightOutcome) -> str:
 # -- JUnit -----------------------------------------------------------------------------------------------------------
 
 
-def write_junit(target: Path, outcomes: Sequence[FlightOutcome]) -> None:
-    """One ``testcase`` per flight: a ``failure`` (what moved) or an ``error`` (unusable), written atomically."""
+def write_junit(target: Path, outcomes: Sequence[FlightOutcome], inputs: Iterable[str | Path | None] = ()) -> None:
+    """One ``testcase`` per flight: a ``failure`` (what moved) or an ``error`` (unusable), written atomically (never
+    over a directory or one of ``inputs``)."""
     fails = sum(o.status == "moved" for o in outcomes)
     errors = sum(o.status in ("error", "no-baseline") for o in outcomes)
     total = sum(o.seconds for o in outcomes)
@@ -599,7 +601,7 @@ def write_junit(target: Path, outcomes: Sequence[FlightOutcome]) -> None:
     root = ET.Element("testsuites", name=PROG, tests=str(len(outcomes)), failures=str(fails), errors=str(errors),
                       time=f"{total:.3f}")
     root.append(suite)
-    with atomic_path(target) as tmp:
+    with atomic_path(target, inputs=inputs) as tmp:
         ET.ElementTree(root).write(tmp, encoding="utf-8", xml_declaration=True)
 
 
@@ -644,13 +646,11 @@ def settings_text(profile: str, overrides: Sequence[str], topics: str | None) ->
 def run(args: argparse.Namespace) -> int:
     baselines = Path(args.baselines)
     params = apply_overrides(load_profile(args.profile), args.set or [])
-    if args.junit:
-        junit = Path(args.junit)
-        if not junit.parent.is_dir():
-            from palletrone_logs.errors import OutputError
-
-            raise OutputError(junit, f"output directory {junit.parent} does not exist")
     flights = find_flights(args.paths, baselines)
+    # the report is never a directory (it would be refused only after every flight ran), a flight or a baseline
+    inputs = [*flights, *(baselines.glob("*.json") if baselines.is_dir() else []), args.topics, args.profile]
+    if args.junit:
+        check_output(args.junit, inputs=inputs)
     if args.update:
         baselines.mkdir(parents=True, exist_ok=True)
     elif not baselines.is_dir():
@@ -664,7 +664,7 @@ def run(args: argparse.Namespace) -> int:
         if o.status in ("error", "no-baseline"):
             print(f"{PROG}: error: {o.error}", file=sys.stderr)
     if args.junit:
-        write_junit(Path(args.junit), outcomes)
+        write_junit(Path(args.junit), outcomes, inputs=inputs)
     counts = {s: sum(o.status == s for o in outcomes) for s in
               ("hold", "moved", "no-baseline", "error", "created", "updated")}
     total = sum(o.seconds for o in outcomes)

@@ -21,6 +21,7 @@ from typing import Any
 
 from . import clikit
 from .model import FlightLog
+from .outputs import check_output
 from .quality import QualityReport, quality_report
 from .readers import load
 from .samples import default_flight
@@ -124,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def handle(args: argparse.Namespace) -> int:
     path = Path(args.log) if args.log else default_flight()
+    if args.command in ("convert", "export"):  # before the work: never a directory, never the input itself
+        check_output(args.output, inputs=[path, args.topics])
     log = load(path, args.topics)
     if args.command == "info":
         print(json.dumps(info_dict(log), indent=2) if args.json else format_info(log))
@@ -135,13 +138,13 @@ def handle(args: argparse.Namespace) -> int:
     if args.command == "convert":
         from .writers import write
 
-        out = write(log, args.output)
+        out = write(log, args.output, inputs=[path, args.topics])
         print(f"wrote {out} ({log.message_count} samples in {len(log)} streams)")
         return clikit.EXIT_OK
     if args.command == "export":
         from .tabular import export_stream
 
-        out = export_stream(log, args.stream, args.output)
+        out = export_stream(log, args.stream, args.output, inputs=[path, args.topics])
         print(f"wrote {out} ({len(log[args.stream])} rows of {args.stream})")
         return clikit.EXIT_OK
     raise AssertionError(args.command)

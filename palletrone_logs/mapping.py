@@ -21,6 +21,7 @@ types, REP-103 frames: ENU world, FLU body).
 
 from __future__ import annotations
 
+import json
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -147,13 +148,29 @@ class TopicMap:
     notes: list[str] = field(default_factory=list)
 
 
-def _frames(value: str, where: str) -> tuple[frames.WorldFrame, frames.BodyFrame]:
-    v = value.upper()
+TIME_UNITS = ("ns", "us", "ms", "s")  # a table's time_unit (see palletrone_logs.tabular)
+
+
+def _typed(value: Any) -> str:
+    """A TOML value as shown in a message: ``5 (an integer)``, ``true (a boolean)``…"""
+    kinds = ((bool, "a boolean"), (int, "an integer"), (float, "a number"), (str, "a string"), (list, "an array"),
+             (dict, "a table"))
+    kind = next((k for t, k in kinds if isinstance(value, t)), f"a {type(value).__name__}")
+    shown = str(value).lower() if isinstance(value, bool) else json.dumps(value, ensure_ascii=False, default=str)
+    return f"{shown} ({kind})"
+
+
+def _frames(value: Any, p: Path, key: str) -> tuple[frames.WorldFrame, frames.BodyFrame]:
+    v = value.upper() if isinstance(value, str) else None
     if v in ("NED", "FRD"):
         return "NED", "FRD"
     if v in ("ENU", "FLU"):
         return "ENU", "FLU"
-    raise MappingError(where, f"frame must be one of NED, ENU, FRD, FLU, got {value!r}")
+    raise MappingError(p, f"{key} must be one of \"NED\", \"ENU\", \"FRD\", \"FLU\", got {_typed(value)}")
+
+
+def _is_index(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
 
 
 def load_topic_map(path: str | Path) -> TopicMap:
@@ -183,27 +200,44 @@ def load_topic_map(path: str | Path) -> TopicMap:
         if unknown:
             raise MappingError(p, f"{where}: unknown key(s) {sorted(unknown)}; known: {sorted(known_keys)}")
         topic = spec.get("topic", "")
-        if not isinstance(topic, str) or (not topic and "time_column" not in spec):
+        if not isinstance(topic, str):
+            raise MappingError(p, f"{where}: 'topic' must be a string, got {_typed(topic)}")
+        if not topic and "time_column" not in spec:
             raise MappingError(p, f"{where}: 'topic' (a string) is required")
-        world, body = _frames(str(spec.get("frame", "NED")), str(p))
+        world, body = _frames(spec.get("frame", "NED"), p, f"{where}: frame")
         if "world_frame" in spec:
-            world = _frames(str(spec["world_frame"]), str(p))[0]
+            world = _frames(spec["world_frame"], p, f"{where}: world_frame")[0]
         if "body_frame" in spec:
-            body = _frames(str(spec["body_frame"]), str(p))[1]
+            body = _frames(spec["body_frame"], p, f"{where}: body_frame")[1]
         channels = set(STREAMS[name].channels)
         cols = spec.get("columns", {})
         flds = spec.get("fields", {})
-        if not isinstance(cols, dict) or not all(isinstance(v, int) and v >= 0 for v in cols.values()):
-            raise MappingError(p, f"{where}: 'columns' must map channel names to non-negative integers")
-        if not isinstance(flds, dict) or not all(isinstance(v, str) for v in flds.values()):
-            raise MappingError(p, f"{where}: 'fields' must map channel names to field paths (strings)")
+        if not isinstance(cols, dict):
+            raise MappingError(p, f"{where}: 'columns' must be a table {{channel = column index}}, got {_typed(cols)}")
+        for ch, v in cols.items():
+            if not _is_index(v):
+                raise MappingError(p, f"{where}: columns.{ch} must be a non-negative integer (a column index), got "
+                                      f"{_typed(v)}")
+        if not isinstance(flds, dict):
+            raise MappingError(p, f"{where}: 'fields' must be a table {{channel = \"field.path\"}}, got {_typed(flds)}")
+        for ch, v in flds.items():
+            if not isinstance(v, str) or not v:
+                raise MappingError(p, f"{where}: fields.{ch} must be a field path or column name (a string), got "
+                                      f"{_typed(v)}")
         bad = (set(cols) | set(flds)) - channels
         if bad:
             raise MappingError(p, f"{where}: unknown channel(s) {sorted(bad)} for stream {name!r}; "
                                   f"known: {list(STREAMS[name].channels)}")
         time = spec.get("time", "auto")
-        if time not in ("auto", "header", "log"):
-            raise MappingError(p, f"{where}: 'time' must be 'header' or 'log', got {time!r}")
+        if not isinstance(time, str) or time not in ("auto", "header", "log"):
+            raise MappingError(p, f"{where}: 'time' must be \"header\" or \"log\", got {_typed(time)}")
+        tcol = spec.get("time_column", "t_ns")
+        if not isinstance(tcol, str) or not tcol:
+            raise MappingError(p, f"{where}: 'time_column' must be a column name (a string), got {_typed(tcol)}")
+        unit = spec.get("time_unit", "ns")
+        if not isinstance(unit, str) or unit not in TIME_UNITS:
+            raise MappingError(p, f"{where}: 'time_unit' must be one of {', '.join(map(json.dumps, TIME_UNITS))}, got "
+                                  f"{_typed(unit)}")
         extra = {k: spec[k] for k in ("time_column", "time_unit") if k in spec}
         out[name] = StreamMap(name, topic, world, body, dict(cols), dict(flds), time, extra=extra)
     return TopicMap(f"custom:{p.name}", out)
@@ -333,7 +367,7 @@ def _has_json(obj: Any, path: str) -> bool:
 
     try:
         _json_get(obj, path)
-    except (KeyError, IndexError, TypeError):
+    except (KeyError, IndexError, TypeError, ValueError):  # ValueError: a malformed index such as "data[x]"
         return False
     return True
 
@@ -342,9 +376,9 @@ def _leaf_ok(leaves: dict[str, Any], path: str) -> bool:
     if path in leaves:
         return True
     if path.endswith("]"):
-        base, idx = path[:-1].rsplit("[", 1)
+        base, _, idx = path[:-1].rpartition("[")
         leaf = leaves.get(base)
-        return leaf is not None and leaf.is_array and int(idx) < leaf.count
+        return leaf is not None and leaf.is_array and idx.isdigit() and int(idx) < leaf.count
     return False
 
 

@@ -19,13 +19,14 @@ format             recognised by                                          reader
 from __future__ import annotations
 
 import sqlite3
+import stat
 import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from .errors import CorruptLogError, LogError, LogNotFoundError, MappingError, SchemaError, UnknownFormatError
+from .errors import CorruptLogError, LogError, MappingError, SchemaError, UnknownFormatError
 from .mapping import (
     TopicMap,
     auto_map,
@@ -98,13 +99,19 @@ def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
         plans.append((sm, info.msgtype, paths, leaves))
         acc = wanted.setdefault(sm.topic, [])
         acc.extend(p for p in dl if p not in acc)
+    from .memory import release_free_memory
+
     data = src.read(wanted, force_fallback=force_fallback) if wanted else {}
+    last = {sm.topic: i for i, (sm, *_rest) in enumerate(plans)}  # a topic's decoded data is freed after its last use
     streams: list[Stream] = []
-    for sm, msgtype, paths, leaves in plans:
+    for i, (sm, msgtype, paths, leaves) in enumerate(plans):
         try:
             streams.append(build_stream(sm, msgtype, data[sm.topic], paths, leaves))
         except MappingError as err:
             raise MappingError(path, err.problem) from err
+        if last[sm.topic] == i:
+            del data[sm.topic]
+            release_free_memory()  # its memory back to the system before the next stream is built
     unused = sorted(set(src.topics) - {sm.topic for sm in tmap.streams.values()})
     if unused:
         notes.append(f"topics not mapped to a stream: {', '.join(unused)}")
@@ -163,6 +170,12 @@ class Rosbag2DirReader:
         return path.is_dir() and (path / "metadata.yaml").is_file()
 
     def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        from .outputs import check_input, file_kind
+
+        for inner in sorted([*path.glob("*.mcap"), *path.glob("*.db3")]):
+            mode = check_input(inner).st_mode
+            if not stat.S_ISREG(mode):
+                raise UnknownFormatError(inner, f"not a regular file ({file_kind(mode)})")
         mcaps = sorted(path.glob("*.mcap"))
         if len(mcaps) == 1 and not list(path.glob("*.db3")):
             log = load_from_source(McapSource(mcaps[0]), topic_map, "rosbag2-mcap", force_fallback)
@@ -203,12 +216,16 @@ REGISTRY: dict[str, LogReader] = {
 
 
 def detect(path: str | Path) -> str:
-    """The registry key of the format ``path`` is in (raises a :class:`LogError` when none fits)."""
+    """The registry key of the format ``path`` is in (raises a :class:`LogError` when none fits).
+
+    Anything but a regular file or a directory (a FIFO, ``/dev/stdin`` on a pipe, a socket, a device) is refused
+    before it is opened (:func:`palletrone_logs.outputs.check_input`): opening a FIFO would block for ever."""
+    from .outputs import check_input
+
     p = Path(path)
-    if not p.exists():
-        raise LogNotFoundError(p, "no such file or directory")
+    st = check_input(p)  # before opening it: a FIFO would block, a device never end
     head = b""
-    if p.is_dir():
+    if stat.S_ISDIR(st.st_mode):
         if not (p / "metadata.yaml").is_file():
             raise UnknownFormatError(p, "a directory without metadata.yaml is not a rosbag2 bag")
     else:

@@ -12,13 +12,14 @@ the schema metadata key ``palletrone``.
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from .errors import CorruptLogError, MappingError, OutputError
+from .errors import CorruptLogError, LogError, MappingError, OutputError
 from .mapping import TopicMap, convert_frames
 from .model import FlightLog, LogMetadata, Provenance, Stream, stream_from_columns
 from .schema import STREAMS
@@ -52,13 +53,13 @@ def _meta_json(log: FlightLog) -> str:
     })
 
 
-def write_table(log: FlightLog, out: str | Path) -> Path:
-    """Write ``log`` in the long layout to ``.csv`` or ``.parquet`` (atomically)."""
+def write_table(log: FlightLog, out: str | Path, *, inputs: Iterable[str | Path | None] = ()) -> Path:
+    """Write ``log`` in the long layout to ``.csv`` or ``.parquet`` (atomically; never over one of ``inputs``)."""
     from .writers import atomic_path
 
     target = Path(out)
     df = long_frame(log)
-    with atomic_path(target) as tmp:
+    with atomic_path(target, inputs=inputs) as tmp:
         if target.suffix.lower() == ".parquet":
             write_parquet(df, tmp, {"palletrone": _meta_json(log)})
         elif target.suffix.lower() == ".csv":
@@ -78,17 +79,22 @@ def write_parquet(df: pd.DataFrame, path: Path, meta: dict[str, str] | None = No
     pq.write_table(table, path)
 
 
-def export_stream(log: FlightLog, name: str, out: str | Path) -> Path:
-    """Write one stream as a table with columns ``t_ns`` and its channel names (``.csv`` or ``.parquet``)."""
+def export_stream(log: FlightLog, name: str, out: str | Path, *, inputs: Iterable[str | Path | None] = ()) -> Path:
+    """Write one stream as a table with columns ``t_ns`` and its channel names (``.csv`` or ``.parquet``; atomically,
+    never over one of ``inputs``). A stream the log lacks is a :class:`LogError` naming the log."""
     from .writers import atomic_path
 
     target = Path(out)
-    s = log[name]
-    df = s.to_pandas()
     suffix = target.suffix.lower()
     if suffix not in (".csv", ".parquet"):
         raise OutputError(target, "export output must end in .csv or .parquet")
-    with atomic_path(target) as tmp:
+    if name not in log:
+        where = log.metadata.source_file or None
+        if name not in STREAMS:
+            raise LogError(where, f"--stream {name!r}: no such stream; the streams are {', '.join(STREAMS)}")
+        raise LogError(where, f"--stream {name!r}: the log has no such stream; it has {', '.join(log) or 'none'}")
+    df = log[name].to_pandas()
+    with atomic_path(target, inputs=inputs) as tmp:
         if suffix == ".parquet":
             write_parquet(df, tmp)
         else:

@@ -14,15 +14,16 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import sqlite3
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import OutputError
+from .errors import OutputError, PalletroneError
 from .mapping import DEFAULT_FIELDS, PROJECT_TOPICS
 from .model import FlightLog, Stream
 from .rosmsg import compute_layout
@@ -42,21 +43,64 @@ ROS_SUFFIXES = {".mcap": "mcap", ".db3": "sqlite3", ".bag": "rosbag1"}
 TABLE_SUFFIXES = {".csv": "csv", ".parquet": "parquet"}
 
 
+_ACTIVE: list[Path] = []  # temporary directories of the atomic_path blocks now open (innermost last)
+
+
+def _tmp_prefix(name: str) -> str:
+    """The start of the temporary directory's name: a dot, the target's name cut to 16 bytes, a dot. With the
+    random part and ``.tmp`` the directory's name is at most 30 bytes, so a target name near the file-system limit
+    (255 bytes) still fits: the file inside the directory has exactly the target's name."""
+    return "." + os.fsencode(name)[:16].decode("utf-8", "ignore") + "."
+
+
+def _mentions(err: BaseException, tmpdir: Path) -> bool:
+    return str(tmpdir) in str(getattr(err, "filename", "") or "") or str(tmpdir) in str(err)
+
+
+def _write_problem(err: BaseException, tmpdir: Path, target: Path) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        return err.strerror
+    return str(err).replace(str(tmpdir / target.name), str(target)).replace(str(tmpdir), str(target.parent))
+
+
 @contextlib.contextmanager
-def atomic_path(target: Path, directory: bool = False) -> Iterator[Path]:
-    """Yield a temporary path beside ``target``; on success rename it onto ``target``, on failure remove it."""
-    target = Path(target)
+def atomic_path(target: Path, directory: bool = False, inputs: Iterable[str | Path | None] = ()) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success rename it onto ``target``, on failure remove it.
+
+    ``target`` is checked first (:func:`palletrone_logs.outputs.check_output`, with ``inputs``): an existing
+    directory (or FIFO, device…) is refused, never removed, and so is an input; an existing regular file is replaced
+    only by the rename. A failure to write (a full disk, a read-only or vanished directory, sqlite's "database or disk
+    is full") becomes an :class:`OutputError` naming ``target``, not the temporary name, and leaves nothing behind.
+    The yielded path has ``target``'s name, in a temporary directory beside it (``directory`` is accepted for old
+    callers and changes nothing)."""
+    from .outputs import check_output
+
+    target = check_output(target, inputs)
     parent = target.parent if str(target.parent) else Path(".")
-    if not parent.is_dir():
-        raise OutputError(target, f"output directory {parent} does not exist")
-    tmpdir = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=parent))
-    tmp = tmpdir / target.name
     try:
-        yield tmp
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        os.replace(tmp, target)
+        tmpdir = Path(tempfile.mkdtemp(prefix=_tmp_prefix(target.name), suffix=".tmp", dir=parent))
+    except OSError as err:
+        raise OutputError(target, f"cannot create a file in {parent}: {err.strerror or err}") from err
+    tmp = tmpdir / target.name
+    _ACTIVE.append(tmpdir)
+    try:
+        try:
+            yield tmp
+        except PalletroneError:
+            raise
+        except (OSError, sqlite3.Error) as err:
+            others = [d for d in _ACTIVE if d != tmpdir]
+            if not _mentions(err, tmpdir) and any(_mentions(err, d) for d in others):
+                raise  # another (enclosing) output's failure: that block names its own target
+            raise OutputError(target, f"cannot write: {_write_problem(err, tmpdir, target)}") from err
+        try:
+            os.replace(tmp, target)
+        except IsADirectoryError as err:  # a directory appeared there meanwhile: never replaced
+            raise OutputError(target, "is a directory; refusing to replace it") from err
+        except OSError as err:
+            raise OutputError(target, f"cannot move the finished file into place: {err.strerror or err}") from err
     finally:
+        _ACTIVE.remove(tmpdir)
         shutil.rmtree(tmpdir, ignore_errors=True)
 
 
@@ -125,31 +169,45 @@ def _np_dtype(t: str) -> str:
             "char": "u1"}.get(t, "<f8")
 
 
+class _Rows:
+    """Serialized messages of ``msgtype`` for any samples of ``stream``: the prototype serialized once by rosbags,
+    its layout computed, and each requested sample's numbers written into a copy at their fixed offsets."""
+
+    def __init__(self, store: Any, stream: Stream, msgtype: str, ros1: bool) -> None:
+        proto = _prototype(store, msgtype, stream)
+        raw = bytes(store.serialize_ros1(proto, msgtype) if ros1 else store.serialize_cdr(proto, msgtype))
+        self.raw = np.frombuffer(raw, np.uint8)
+        self.layout = compute_layout(store, msgtype, raw, "ros1" if ros1 else "cdr")
+        self.stream = stream
+        self.fields = DEFAULT_FIELDS[stream.name][msgtype]
+
+    def rows(self, idx: slice | NDArray[np.int64]) -> NDArray[np.uint8]:
+        """Samples ``idx`` of the stream (a slice or (m,) indices) as an (m, L) uint8 array, in ``idx``'s order."""
+        stream, layout = self.stream, self.layout
+        t = np.asarray(stream.t_ns, dtype=np.int64)[idx]
+        n = len(t)
+        rows = np.tile(self.raw, (n, 1))
+        sec = np.floor_divide(t, 1_000_000_000)
+        nsec = t - sec * 1_000_000_000
+        _put(rows, layout.leaves["header.stamp.sec"], sec.astype("<i4"))
+        _put(rows, layout.leaves["header.stamp.nanosec"], nsec.astype("<u4"))
+        for ch, path in self.fields.items():
+            vals = stream[ch][idx] if ch in stream.channels else np.full(n, np.nan)
+            if path.endswith("]"):
+                base, i = path[:-1].rsplit("[", 1)
+                leaf = layout.leaves[base]
+                if leaf.count == 0:
+                    continue
+                sub = type(leaf)(leaf.offset + int(i) * 8, leaf.dtype, 1, False)
+                _put(rows, sub, vals.astype("<f8"))
+            else:
+                _put(rows, layout.leaves[path], vals.astype(layout.leaves[path].dtype))
+        return rows
+
+
 def serialize_stream(store: Any, stream: Stream, msgtype: str, ros1: bool) -> NDArray[np.uint8]:
     """All samples of ``stream`` as serialized messages of ``msgtype``: an (N, L) uint8 array."""
-    proto = _prototype(store, msgtype, stream)
-    raw = bytes(store.serialize_ros1(proto, msgtype) if ros1 else store.serialize_cdr(proto, msgtype))
-    layout = compute_layout(store, msgtype, raw, "ros1" if ros1 else "cdr")
-    n = len(stream)
-    rows = np.tile(np.frombuffer(raw, np.uint8), (n, 1))
-    t = np.asarray(stream.t_ns, dtype=np.int64)
-    sec = np.floor_divide(t, 1_000_000_000)
-    nsec = t - sec * 1_000_000_000
-    _put(rows, layout.leaves["header.stamp.sec"], sec.astype("<i4"))
-    _put(rows, layout.leaves["header.stamp.nanosec"], nsec.astype("<u4"))
-    fields = DEFAULT_FIELDS[stream.name][msgtype]
-    for ch, path in fields.items():
-        vals = stream[ch] if ch in stream.channels else np.full(n, np.nan)
-        if path.endswith("]"):
-            base, idx = path[:-1].rsplit("[", 1)
-            leaf = layout.leaves[base]
-            if leaf.count == 0:
-                continue
-            sub = type(leaf)(leaf.offset + int(idx) * 8, leaf.dtype, 1, False)
-            _put(rows, sub, vals.astype("<f8"))
-        else:
-            _put(rows, layout.leaves[path], vals.astype(layout.leaves[path].dtype))
-    return rows
+    return _Rows(store, stream, msgtype, ros1).rows(slice(None))
 
 
 def _put(rows: NDArray[np.uint8], leaf: Any, vals: NDArray[Any]) -> None:
@@ -157,33 +215,32 @@ def _put(rows: NDArray[np.uint8], leaf: Any, vals: NDArray[Any]) -> None:
     rows[:, leaf.offset:leaf.offset + size] = np.ascontiguousarray(vals).view(np.uint8).reshape(-1, size)
 
 
-def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False) -> Path:
+def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False,
+              inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write ``log`` as a ROS log chosen by suffix: ``.mcap`` (ROS 2), ``.db3`` (rosbag2 sqlite3), ``.bag`` (ROS 1).
 
-    ``compress``: zstd chunks for MCAP, lz4 chunks for ROS 1 (sqlite3 stays uncompressed)."""
+    ``compress``: zstd chunks for MCAP, lz4 chunks for ROS 1 (sqlite3 stays uncompressed). ``inputs``: files the
+    output must not be (see :func:`atomic_path`)."""
     target = Path(out)
     kind = ROS_SUFFIXES.get(target.suffix.lower())
     if kind is None:
         raise OutputError(target, f"unknown output suffix {target.suffix!r}; use .mcap, .db3 or .bag")
     ros1 = kind == "rosbag1"
     store = _typestore(ros1)
-    topics: list[tuple[str, str, NDArray[np.uint8]]] = []
+    topics: list[tuple[str, str, _Rows]] = []
     times: list[NDArray[np.int64]] = []
-    which: list[NDArray[np.int64]] = []
     for name, stream in log.items():
         if len(stream) == 0:
             continue
         topic, msgtype = PROJECT_TOPICS[name]
         if np.any(stream.t_ns < 0):
             raise OutputError(target, f"stream {name!r} has negative times; ROS logs need t_ns >= 0")
-        topics.append((topic, msgtype, serialize_stream(store, stream, msgtype, ros1)))
+        topics.append((topic, msgtype, _Rows(store, stream, msgtype, ros1)))
         times.append(np.asarray(stream.t_ns))
-        which.append(np.full(len(stream), len(topics) - 1))
     all_t = np.concatenate(times) if times else np.zeros(0, np.int64)
-    all_w = np.concatenate(which) if which else np.zeros(0, np.int64)
-    all_i = np.concatenate([np.arange(len(t)) for t in times]) if times else np.zeros(0, np.int64)
-    order = np.argsort(all_t, kind="stable")
-    with atomic_path(target) as tmp:
+    starts = np.cumsum([0, *(len(t) for t in times)])  # where each topic's samples begin in all_t
+    order = np.argsort(all_t, kind="stable")  # the messages in time order (a topic's own order on equal stamps)
+    with atomic_path(target, inputs=inputs) as tmp:
         if ros1:
             from rosbags.rosbag1 import Writer as Writer1
 
@@ -193,7 +250,7 @@ def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False) -> Pat
             w1.open()
             try:
                 conns = [w1.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
-                _write_all(w1, conns, topics, all_t, all_w, all_i, order)
+                _write_all(w1, conns, topics, all_t, starts, order)
             finally:
                 w1.close()
         else:
@@ -210,7 +267,7 @@ def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False) -> Pat
             w2.open()
             try:
                 conns = [w2.add_connection(topic, msgtype, typestore=store) for topic, msgtype, _ in topics]
-                _write_all(w2, conns, topics, all_t, all_w, all_i, order)
+                _write_all(w2, conns, topics, all_t, starts, order)
             finally:
                 w2.close()
             inner = next(bagdir.glob("*.mcap" if kind == "mcap" else "*.db3"))
@@ -218,27 +275,42 @@ def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False) -> Pat
     return target
 
 
-def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, NDArray[np.uint8]]],
-               all_t: NDArray[np.int64], all_w: NDArray[np.int64], all_i: NDArray[np.int64],
-               order: NDArray[np.int64]) -> None:
-    blobs = [[r.tobytes() for r in rows] for _t, _m, rows in topics]
+WRITE_BLOCK = 1 << 16
+"""Messages serialized at a time: the writer holds one block's messages (~20 MB), not the whole log's (a
+10-minute 1 kHz flight's are ~0.75 GB, twice over as rows and as bytes)."""
+
+
+def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, _Rows]], all_t: NDArray[np.int64],
+               starts: NDArray[np.int64], order: NDArray[np.int64]) -> None:
+    """Write every message in ``order`` (indexes into ``all_t``, the topics' stamps one after another from
+    ``starts``), serialized a block at a time."""
     write = writer.write
-    for t, w, i in zip(all_t[order].tolist(), all_w[order].tolist(), all_i[order].tolist(), strict=True):
-        write(conns[w], t, blobs[w][i])
+    for a in range(0, len(order), WRITE_BLOCK):
+        block = order[a:a + WRITE_BLOCK]
+        which = np.searchsorted(starts, block, side="right") - 1
+        blobs: list[bytes] = [b""] * len(block)
+        for k in np.unique(which).tolist():
+            at = np.flatnonzero(which == k)
+            for p, row in zip(at.tolist(), topics[k][2].rows(block[at] - starts[k]), strict=True):
+                blobs[p] = row.tobytes()
+        for t, w, blob in zip(all_t[block].tolist(), which.tolist(), blobs, strict=True):
+            write(conns[w], t, blob)
 
 
-def write(log: FlightLog, out: str | Path, *, compress: bool = False) -> Path:
+def write(log: FlightLog, out: str | Path, *, compress: bool = False,
+          inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet).
 
-    ``compress`` applies to the ROS formats (see :func:`write_ros`)."""
+    ``compress`` applies to the ROS formats (see :func:`write_ros`). ``inputs``: the files the command read, which
+    the output must not be (refused with an :class:`OutputError`, as is an existing directory)."""
     target = Path(out)
     suffix = target.suffix.lower()
     if suffix in ROS_SUFFIXES:
-        return write_ros(log, target, compress=compress)
+        return write_ros(log, target, compress=compress, inputs=inputs)
     if suffix in TABLE_SUFFIXES:
         from .tabular import write_table
 
-        return write_table(log, target)
+        return write_table(log, target, inputs=inputs)
     raise OutputError(target, f"unknown output suffix {suffix!r}; use one of "
                               f"{', '.join([*ROS_SUFFIXES, *TABLE_SUFFIXES])}")
 

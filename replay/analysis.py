@@ -311,8 +311,14 @@ def plot_figure5(result: dict[str, Any], directory: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from palletrone_logs.errors import OutputError
+    from palletrone_logs.writers import atomic_path
+
     out = Path(directory)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file of that name, a read-only parent
+        raise OutputError(out, f"cannot make the plot directory: {err.strerror or err}") from err
     bode = result["bode"]
     w = bode["omega"]
     cases = bode["cases"]
@@ -336,6 +342,9 @@ def plot_figure5(result: dict[str, Any], directory: str | Path) -> list[Path]:
     axes[1, -1].axis("off")
     fig.tight_layout()
     path = out / "figure5.png"
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:  # written whole or not at all; a directory of that name is refused
+            fig.savefig(tmp, format="png", dpi=100)
+    finally:
+        plt.close(fig)
     return [path]

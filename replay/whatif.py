@@ -12,6 +12,7 @@ as a check of how well the simulator reproduces the flight.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,13 @@ from replay.plant import Cargo
 from replay.sim import SimResult, simulate
 
 FloatArray = NDArray[np.float64]
+OUTPUT_SUFFIXES = (".mcap", ".db3", ".bag", ".parquet", ".csv")
+
+
+def check_output_suffix(path: Path) -> None:
+    """Raise :class:`OutputError` unless ``path`` ends in a suffix :meth:`WhatIfResult.write` writes."""
+    if path.suffix.lower() not in OUTPUT_SUFFIXES:
+        raise OutputError(path, "whatif writes .mcap/.db3/.bag (the new flight) or .parquet/.csv (trajectories)")
 
 
 def human_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[FloatArray, str]:
@@ -90,24 +98,26 @@ class WhatIfResult:
                 d[f"{c}_recorded"] = self.recorded[:, i]
         return pd.DataFrame(d)
 
-    def write(self, path: Path) -> None:
+    def write(self, path: Path, inputs: Iterable[str | Path | None] = ()) -> None:
+        """Write the new flight (``.mcap``/``.db3``/``.bag``) or the trajectories (``.parquet``/``.csv``) to ``path``
+        (atomically; an existing directory or one of ``inputs`` is refused)."""
+        check_output_suffix(path)
         suffix = path.suffix.lower()
         if suffix in (".mcap", ".db3", ".bag"):
             from palletrone_logs.writers import write
             from replay.simlog import to_flight_log
 
-            write(to_flight_log(self.changed, self.params, name="whatif", t0_ns=int(self.t_ns[0])), path)
-        elif suffix in (".parquet", ".csv"):
+            write(to_flight_log(self.changed, self.params, name="whatif", t0_ns=int(self.t_ns[0])), path,
+                  inputs=inputs)
+        else:
             from palletrone_logs.tabular import write_parquet
             from palletrone_logs.writers import atomic_path
 
-            with atomic_path(path) as tmp:
+            with atomic_path(path, inputs=inputs) as tmp:
                 if suffix == ".parquet":
                     write_parquet(self.table(), tmp)
                 else:
                     self.table().to_csv(tmp, index=False)
-        else:
-            raise OutputError(path, "whatif writes .mcap/.db3/.bag (the new flight) or .parquet/.csv (trajectories)")
 
     def format(self) -> str:
         r = self.report
