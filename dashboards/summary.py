@@ -1,5 +1,9 @@
 """The terminal summary of a review: the flight and its streams, the identified mass per segment, the estimator
-comparison table, the quality report's warnings, and what could not be shown (naming the streams it needs)."""
+comparison table, the quality report's warnings, and what could not be shown (naming the streams it needs).
+
+A figure the identification withheld as implausible (``None``, see :mod:`ident.gate`) is printed as ``-`` (an inertia
+as "implausible"), never as a number; a log refused by the quality gate has no identification or estimators here,
+the failed checks among the warnings and under "not shown"."""
 
 from __future__ import annotations
 
@@ -65,8 +69,9 @@ def mass_lines(data: ReviewData) -> list[str]:
         if com:
             lines.append(f"  CoM offset (x, y), segment {i}: ({_f(com[0], '.4f')}, {_f(com[1], '.4f')}) m")
     for i, inr in enumerate(rep.get("inertia_by_segment", [])):
-        js = ", ".join("not identifiable" if (j is None or not ok) else _f(j)
-                       for j, ok in zip(inr["J_diag"], inr["identifiable"], strict=True))
+        js = ", ".join(("implausible" if bad else "not identifiable") if (j is None or not ok) else _f(j)
+                       for j, ok, bad in zip(inr["J_diag"], inr["identifiable"],
+                                             inr.get("implausible", [False] * len(inr["J_diag"])), strict=True))
         lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m²")
     fid = rep.get("frf", {}).get("fidelity", {})
     if fid.get("points"):

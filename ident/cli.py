@@ -1,10 +1,13 @@
 """``palletrone-ident``: what the vehicle really weighed and how it responded, from a recorded flight.
 
-    palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json]
+    palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json] [--ignore-quality]
     palletrone-ident batch PATH... -o results.parquet [--jobs N] [--dask-scheduler ADDRESS] [--force]
     palletrone-ident compare LOG [--topics F] [--estimators dob,kf,ukf,momentum] [--json] [-o OUT.parquet]
 
 Without LOG the bundled default flight is identified. Times in the report are seconds from the first IMU sample.
+A log with a degenerate time base, or one that fails a unit/frame quality check, is refused (exit 2, one line naming
+the file and the check; ``--ignore-quality`` runs it anyway, the failed checks in ``warnings``), and a figure no such
+vehicle can have is ``null`` with a warning, never a number (:mod:`ident.gate`).
 The sub-commands live in their own modules (``ident.batch``, ``ident.compare``); this module dispatches to them.
 """
 
@@ -26,23 +29,32 @@ from replay.params import apply_overrides, load_profile
 PROG = "palletrone-ident"
 
 
-def identify(log: Any, params: Any) -> dict[str, Any]:
-    """The ``--json`` report of a loaded flight (see the README for the keys)."""
-    return identify_details(log, params)[0]
+def identify(log: Any, params: Any, *, ignore_quality: bool = False) -> dict[str, Any]:
+    """The ``--json`` report of a loaded flight (see the README for the keys).
+
+    A degenerate time base, or a log failing a unit/frame quality check (unless ``ignore_quality``: then the failed
+    checks are warnings), is refused with our error (:mod:`ident.gate`); implausible figures are ``None``."""
+    return identify_details(log, params, ignore_quality=ignore_quality)[0]
 
 
-def identify_details(log: Any, params: Any) -> tuple[dict[str, Any], Any, Any]:
+def identify_details(log: Any, params: Any, *, ignore_quality: bool = False,
+                     quality_checked: bool = False) -> tuple[dict[str, Any], Any, Any]:
     """:func:`identify`'s report, and the ``FlightSignals`` and ``MassResult`` (recursive estimate, per-sample bins)
-    it was computed from, for callers that show more than the report (the review)."""
+    it was computed from, for callers that show more than the report (the review). ``quality_checked``: the caller
+    has run the quality gate already (see :func:`ident.gate.check_inputs`)."""
     from replay.sanitize import clean_log
 
+    from .gate import check_inputs, withhold_implausible
     from .inertia import identify_inertia
     from .mass import flight_signals, identify_mass
 
+    quality_warnings = check_inputs(log, params, "identification", ignore_quality=ignore_quality,
+                                    quality_checked=quality_checked)
     # NaN/inf samples held, repeated or backward stamps dropped, each said in the warnings (a zero time step would
     # otherwise divide a derivative by zero)
     used = ("imu", "wrench_cmd", "actuators", "pose", "velocity", "human_wrench_truth", "mass_truth")
     log, input_warnings = clean_log(log, used, monotonic=used)
+    input_warnings = [*quality_warnings, *input_warnings]
     sig = flight_signals(log, params)
     mass = identify_mass(log, params, sig)
     inertia = [identify_inertia(log, params, sig, mass, i) for i in range(len(mass.segments))]
@@ -71,6 +83,7 @@ def identify_details(log: Any, params: Any) -> tuple[dict[str, Any], Any, Any]:
     for ch, e in adm["channels"].items():
         if not e["identifiable"] and "did not act" not in e["reason"]:
             warnings.append(f"rendered admittance ({ch}) not identifiable: {e['reason']}")
+    warnings += withhold_implausible(out, params)  # a figure no such vehicle can have is None, never a number
     out["warnings"] = warnings
     return out, sig, mass
 
@@ -96,11 +109,13 @@ def format_report(path: Path, rep: dict[str, Any]) -> str:
         lines.append(f"  {seg['t_start_s']:7.2f}-{seg['t_end_s']:7.2f} s  mass {_f(seg['mass_kg'])} ± "
                      f"{_f(seg['mass_std_kg'])} kg  ({routes})")
     for i, com in enumerate(rep["com_offset_by_segment"]):
-        lines.append(f"  CoM offset (x, y), segment {i}: ({_f(com[0], '.4f')}, {_f(com[1], '.4f')}) m")
+        if com:
+            lines.append(f"  CoM offset (x, y), segment {i}: ({_f(com[0], '.4f')}, {_f(com[1], '.4f')}) m")
     arm = rep["handle_arm_m"]
     lines.append(f"  handle arm x_h - x_c: {'-' if arm is None else f'{arm:.3f} m'} ({rep['handle_arm_source']})")
     for i, inr in enumerate(rep["inertia_by_segment"]):
-        js = ", ".join("not identifiable" if j is None else _f(j) for j in inr["J_diag"])
+        js = ", ".join(("implausible" if bad else "not identifiable") if j is None else _f(j)
+                       for j, bad in zip(inr["J_diag"], inr.get("implausible", [False] * 3), strict=True))
         cz = inr.get("com_z_m")
         height = "" if cz is None else f"; CoM height {cz:+.3f} m fitted with J"
         lines.append(f"  inertia diag(J), segment {i}: [{js}] kg·m² (torque from {inr['torque_source']}{height})")
@@ -130,14 +145,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="paper", help="parameter profile (the controller's nominal values)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--json", action="store_true")
+    add_ignore_quality(p)
     clikit.add_debug(p)
     return p
+
+
+def add_ignore_quality(p: argparse.ArgumentParser) -> None:
+    """``--ignore-quality``: analyse a log that fails a unit/frame quality check (refused by default), its failed
+    checks then warnings of the report."""
+    p.add_argument("--ignore-quality", action="store_true",
+                   help="analyse the log even when it fails a unit/frame quality check (g units, FLU, deg/s, xyzw "
+                        "quaternion, ENU pose, thrust in grams...); the failed checks become warnings")
 
 
 def handle(args: argparse.Namespace) -> int:
     path = Path(args.log) if args.log else default_flight()
     params = apply_overrides(load_profile(args.profile), args.set or [])
-    rep = _jsonable(identify(load(path, args.topics), params))
+    rep = _jsonable(identify(load(path, args.topics), params, ignore_quality=args.ignore_quality))
     print(json.dumps(rep, indent=2) if args.json else format_report(path, rep))
     return clikit.EXIT_OK
 

@@ -1,11 +1,13 @@
 """``palletrone-ident compare``: the paper's DOB against the estimators a reviewer would name, on the same flight.
 
     palletrone-ident compare [LOG] [--topics F] [--profile P] [--set K=V ...] [--estimators dob,kf,ukf,momentum]
-                             [--json] [-o OUT.parquet] [--debug]
+                             [--json] [-o OUT.parquet] [--ignore-quality] [--debug]
 
 Without LOG the bundled default flight is compared. Estimators: see :mod:`ident.estimators` (``dob``, ``kf``,
 ``kf-res-noise``, ``kf-vel-dob``, ``kf-vel-noise``, ``ukf``, ``ukf-dm``, ``momentum``). An estimator whose input stream
-is missing gets an ``error`` naming the stream; the others still run.
+is missing gets an ``error`` naming the stream; the others still run. An ``imu`` with a degenerate time base (one
+sample, every stamp equal, reversed, under 1 s) and a log failing a unit/frame quality check are refused with our
+error, as ``palletrone-ident`` does (:mod:`ident.gate`; ``--ignore-quality`` runs the latter anyway).
 
 Per estimator and channel (``fx``, ``fy``, ``fz`` N, ``tz`` N·m; body FRD; the human wrench of Eq. 8) the report
 gives, over the flight after ``settle_s`` (0.5 s, the filters' start-up):
@@ -253,15 +255,27 @@ def disturbances(out: EstimatorOutput, inp: FlightInputs, quiet: BoolArray, even
 
 
 def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = DEFAULT_ESTIMATORS, *,
-                   settle_s: float = SETTLE_S) -> CompareResult:
-    """Run ``estimators`` on ``log`` and compare them (see the module docstring for every figure)."""
+                   settle_s: float = SETTLE_S, ignore_quality: bool = False,
+                   quality_checked: bool = False) -> CompareResult:
+    """Run ``estimators`` on ``log`` and compare them (see the module docstring for every figure).
+
+    A degenerate ``imu`` time base, or a log failing a unit/frame quality check (unless ``ignore_quality``: then the
+    failed checks are warnings of the report), is refused with our error (:func:`ident.gate.check_inputs`;
+    ``quality_checked``: the caller has gated the log already)."""
+    from .gate import check_inputs, drop_degenerate
+
     names = list(dict.fromkeys(estimators))
     unknown = [e for e in names if e not in ESTIMATORS]
     if unknown or not names:
         raise EstimatorError(f"unknown estimator(s) {', '.join(map(repr, unknown)) or '(none given)'}; choose from "
                              f"{', '.join(ESTIMATORS)}")
+    warnings: list[str] = check_inputs(log, params, "the estimator comparison", ignore_quality=ignore_quality,
+                                       quality_checked=quality_checked)
+    # a stream whose stamps are all equal or reversed is left out (the estimators needing it say so), with a warning
+    log, dropped = drop_degenerate(log, ("pose", "velocity", "wrench_cmd", "actuators", "human_wrench_truth",
+                                         "mass_truth"))
+    warnings += dropped
     inp = FlightInputs(log, params)
-    warnings: list[str] = []
     t0 = time.perf_counter()
     warm_up()
     compile_s = time.perf_counter() - t0
@@ -352,6 +366,7 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
         "warnings": warnings,
     })
 
+    del inp  # its signals on the IMU stamps (~0.15 GB on a 10-minute 1 kHz flight) are not needed any more
     cols: dict[str, Any] = {"t_ns": t}
     for name in names:
         h = outputs[name].human if name in outputs else np.full((len(t), 4), np.nan)
@@ -360,7 +375,8 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
     if truth is not None:
         for j, c in enumerate(HUMAN_CHANNELS):
             cols[f"truth_{c}"] = truth[:, j]
-    return CompareResult(report, pd.DataFrame(cols), outputs)
+    # the table's columns are the estimates themselves (views): not a second copy of every estimate
+    return CompareResult(report, pd.DataFrame(cols, copy=False), outputs)
 
 
 def _failed(message: str) -> dict[str, Any]:
@@ -436,12 +452,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated, from {', '.join(ESTIMATORS)} (default {','.join(DEFAULT_ESTIMATORS)})")
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("-o", "--output", metavar="OUT.parquet", help="every estimator's time series")
+    from .cli import add_ignore_quality
+
+    add_ignore_quality(p)
     clikit.add_debug(p)
     return p
 
 
 def handle(args: argparse.Namespace) -> int:
     from palletrone_logs.errors import OutputError
+    from palletrone_logs.outputs import check_output
     from palletrone_logs.tabular import write_parquet
     from palletrone_logs.writers import atomic_path
 
@@ -450,11 +470,14 @@ def handle(args: argparse.Namespace) -> int:
     if target is not None and target.suffix.lower() != ".parquet":
         raise OutputError(target, "compare writes .parquet")
     path = Path(args.log) if args.log else default_flight()
+    inputs = [path, args.topics, args.profile]
+    if target is not None:  # before the work: never a directory, never the input itself
+        check_output(target, inputs=inputs)
     params = apply_overrides(load_profile(args.profile), args.set or [])
-    res = compare_flight(load(path, args.topics), params, names)
+    res = compare_flight(load(path, args.topics), params, names, ignore_quality=args.ignore_quality)
     rep = jsonable(res.report)
     if target is not None:
-        with atomic_path(target) as tmp:
+        with atomic_path(target, inputs=inputs) as tmp:
             write_parquet(res.series, tmp)
         print(f"wrote {target}: {len(res.series)} rows, {len(res.series.columns)} columns",
               file=sys.stderr if args.json else sys.stdout)

@@ -1,0 +1,179 @@
+"""What every analysis of this package checks before it starts, and the figures it never reports.
+
+Before (:func:`check_inputs`, called by :func:`ident.cli.identify_details` and :func:`ident.compare.compare_flight`,
+so also by ``palletrone-ident batch``, ``palletrone-replay regress`` and the review):
+
+* the time base of ``imu`` (:func:`time_base_problem`): no samples, one sample, every stamp the same, stamps running
+  backwards (more steps down than up: a reversed log), or less than :data:`MIN_SECONDS` of increasing stamps. Each
+  is a :class:`FlightDataError` naming the file, the stream and the problem (exit 2), never an internal error.
+* the quality gate (:func:`palletrone_logs.quality.gate`): a log that fails a check catching wrong units or frames
+  (g units, an FLU IMU, non-unit quaternions, a gyro in deg/s, a quaternion stored xyzw, an ENU pose declared NED,
+  thrust in grams or kgf) is refused with a :class:`~palletrone_logs.quality.QualityGateError` naming the file and
+  the failed check, unless the caller asks to ignore it (``--ignore-quality``): then the analysis runs and every
+  failed check is a warning of its report.
+
+After (:func:`withhold_implausible`, on the identification's report): a figure no vehicle of this kind can have is
+replaced by ``None`` (JSON ``null``, ``-`` in text) with a warning saying why, never reported as a number:
+
+* a mass (every segment's, and every route's) that is infinite or outside :data:`PLAUSIBLE` × the nominal mass
+  m̄ (0.2-5 ×: the paper's payload limit is 1.5 m̄); the CoM offset of that segment too (it is a torque divided by that
+  mass);
+* an inertia J_ii that is not positive or outside :data:`PLAUSIBLE` × the nominal J_ii (it is then also not
+  ``identifiable``, and ``implausible`` says why);
+* a handle arm ``x_h - x_c`` of the other sign than the nominal one, or outside :data:`ARM_PLAUSIBLE` × its
+  magnitude (0.2-3 ×).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from palletrone_logs import FlightLog, Stream
+from palletrone_logs.errors import LogError
+from palletrone_logs.quality import gate
+from replay.params import Params
+
+MIN_SECONDS = 1.0
+"""Seconds of IMU samples with increasing stamps an analysis needs (the mass routes look for 0.5 s without contact
+and cargo steps of 1 s; the comparison settles for 0.5 s)."""
+PLAUSIBLE = (0.2, 5.0)
+ARM_PLAUSIBLE = (0.2, 3.0)
+
+
+class FlightDataError(LogError, ValueError):
+    """A flight's data cannot be analysed (a degenerate time base); the message names the file and the stream."""
+
+
+def time_base_problem(s: Stream, min_seconds: float = MIN_SECONDS) -> str | None:
+    """What is wrong with the stamps of ``s`` for an analysis (a phrase after the stream's name), or ``None``."""
+    t = np.asarray(s.t_ns, dtype=np.int64)
+    n = len(t)
+    if n == 0:
+        return "has no samples"
+    if n == 1:
+        return "has one sample"
+    if not bool(np.any(t != t[0])):
+        return f"has {n} samples, all with the same stamp"
+    down, up = int(np.sum(t[1:] < t[:-1])), int(np.sum(t[1:] > t[:-1]))  # comparisons: no int64 overflow
+    if down > up:
+        return f"stamps run backwards ({down} of {n - 1} steps go back in time: a log in reversed order?)"
+    keep = np.concatenate([[True], t[1:] > np.maximum.accumulate(t)[:-1]])
+    kept = t[keep]
+    span = (float(kept[-1]) - float(kept[0])) * 1e-9
+    if span < min_seconds:
+        dropped = n - len(kept)
+        after = f" after dropping {dropped} stamp(s) not later than an earlier one" if dropped else ""
+        return f"spans only {span:.3g} s{after}"
+    return None
+
+
+def check_time_base(log: FlightLog, purpose: str, streams: Sequence[str] = ("imu",),
+                    min_seconds: float = MIN_SECONDS) -> None:
+    """Raise :class:`FlightDataError` when one of ``streams`` (those the log has; a missing stream is the analysis'
+    own error) has a degenerate time base; ``purpose`` names the analysis in the message."""
+    for name in streams:
+        if name not in log:
+            continue
+        problem = time_base_problem(log[name], min_seconds)
+        if problem is not None:
+            raise FlightDataError(log.metadata.source_file or None,
+                                  f"{name} {problem}; {purpose} needs at least {min_seconds:g} s of {name} samples "
+                                  f"with increasing stamps")
+
+
+def drop_degenerate(log: FlightLog, names: Sequence[str]) -> tuple[FlightLog, list[str]]:
+    """``log`` without those of the streams ``names`` whose stamps are all the same or run backwards (a derivative
+    or a rate of them would divide by zero), and a warning for each stream left out (the log itself when none is)."""
+    bad: dict[str, str] = {}
+    for name in names:
+        if name in log and len(log[name]) > 1:
+            problem = time_base_problem(log[name], 0.0)
+            if problem is not None:
+                bad[name] = problem
+    if not bad:
+        return log, []
+    kept = FlightLog([s for n, s in log.items() if n not in bad], log.metadata)
+    return kept, [f"{n} {p}: not used" for n, p in bad.items()]
+
+
+def check_inputs(log: FlightLog, params: Params, purpose: str, *, ignore_quality: bool = False,
+                 quality_checked: bool = False) -> list[str]:
+    """The time base, then the quality gate (see the module docstring); returns the warnings for the report (the
+    failed checks when ``ignore_quality``). ``quality_checked``: the caller has gated the log already (the review)."""
+    check_time_base(log, purpose)
+    if quality_checked:
+        return []
+    return gate(log, nominal_mass_kg=params.nominal.mass, ignore=ignore_quality)
+
+
+def _outside(x: Any, nominal: float, bounds: tuple[float, float]) -> bool:
+    """``x`` is a number outside ``bounds`` × ``nominal`` (nominal > 0; an infinity is outside). ``None`` and NaN (not
+    computed: already ``null`` in the report) are not."""
+    if x is None or np.isnan(float(x)):
+        return False
+    v = float(x)
+    return not bounds[0] * nominal <= v <= bounds[1] * nominal
+
+
+def _why(x: Any, nominal: float, bounds: tuple[float, float], unit: str) -> str:
+    """Why ``x`` is outside ``bounds`` × ``nominal``, in words (the value itself is not repeated: it is withheld)."""
+    v = float(x)
+    if v <= 0:
+        return "zero or negative"
+    side = f"above {bounds[1]:g}" if v > bounds[1] * nominal else f"below {bounds[0]:g}"
+    return f"{side} × the nominal {nominal:g} {unit}"
+
+
+def withhold_implausible(rep: dict[str, Any], params: Params) -> list[str]:
+    """Replace the implausible figures of an identification report ``rep`` (changed in place) by ``None``; returns
+    one warning per figure withheld (see the module docstring)."""
+    warnings: list[str] = []
+    m_bar = float(params.nominal.mass)
+    lo, hi = PLAUSIBLE
+    span = f"{lo:g}-{hi:g} × the nominal"
+    segs = rep.get("mass_segments", [])
+    coms = rep.get("com_offset_by_segment", [])
+    for i, seg in enumerate(segs if m_bar > 0 else []):
+        if _outside(seg.get("mass_kg"), m_bar, PLAUSIBLE):
+            warnings.append(f"mass of segment {i} is implausible ({_why(seg['mass_kg'], m_bar, PLAUSIBLE, 'kg')}; "
+                            f"plausible: {span}): withheld, and its CoM offset")
+            seg["mass_kg"], seg["mass_std_kg"] = None, None
+            if i < len(coms):
+                coms[i] = [None, None]
+                if i == len(segs) - 1:
+                    rep["com_offset_m"] = [None, None]
+        for route, per_seg in rep.get("mass_methods", {}).items():
+            entry = per_seg[i] if i < len(per_seg) else {}
+            if _outside(entry.get("mass_kg"), m_bar, PLAUSIBLE):
+                warnings.append(f"mass of segment {i} by {route} is implausible "
+                                f"({_why(entry['mass_kg'], m_bar, PLAUSIBLE, 'kg')}): withheld")
+                entry["mass_kg"], entry["mass_std_kg"] = None, None
+    j_bar = [float(j) for j in params.nominal.inertia]
+    for i, inr in enumerate(rep.get("inertia_by_segment", [])):
+        implausible = [False, False, False]
+        for k, axis in enumerate("xyz"):
+            j = inr["J_diag"][k]
+            if j is not None and (float(j) <= 0 or (j_bar[k] > 0 and _outside(j, j_bar[k], PLAUSIBLE))):
+                warnings.append(f"inertia J_{axis}{axis} of segment {i} is implausible "
+                                f"({_why(j, j_bar[k], PLAUSIBLE, 'kg·m²')}; plausible: {span}): withheld")
+                inr["J_diag"][k], inr["J_std"][k], inr["identifiable"][k] = None, None, False
+                implausible[k] = True
+        inr["implausible"] = implausible
+    if rep.get("inertia_by_segment"):
+        rep["inertia"] = rep["inertia_by_segment"][0]
+    arm_bar = float(params.nominal.handle_arm)
+    for key, what in (("handle_arm_m", "handle arm x_h - x_c"), ("handle_arm_dob_m", "handle arm from the DOB")):
+        arm = rep.get(key)
+        if arm is None or arm_bar == 0:
+            continue
+        signed = float(arm) * np.sign(arm_bar)
+        if _outside(signed, abs(arm_bar), ARM_PLAUSIBLE):
+            why = ("of the other sign than the nominal" if signed <= 0 else
+                   _why(signed, abs(arm_bar), ARM_PLAUSIBLE, "m"))
+            warnings.append(f"{what} is implausible ({why}; plausible: {ARM_PLAUSIBLE[0]:g}-{ARM_PLAUSIBLE[1]:g} × "
+                            f"the nominal {arm_bar:g} m): withheld")
+            rep[key] = None
+    return warnings
