@@ -97,11 +97,11 @@ def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monke
     calls = []
     real = batch.identify
 
-    def interrupted(log: Any, params: Any) -> dict[str, Any]:
+    def interrupted(log: Any, params: Any, **kwargs: Any) -> dict[str, Any]:
         calls.append(log)
         if len(calls) == 2:
             raise KeyboardInterrupt  # Ctrl-C during the second flight
-        return real(log, params)
+        return real(log, params, **kwargs)
 
     monkeypatch.setattr(batch, "identify", interrupted)
     assert _run(flights, "-o", out) == 130
@@ -112,7 +112,7 @@ def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monke
     assert len(list(jdir.glob("*.parquet"))) == 1 and not list(jdir.glob(".*"))
 
     calls.clear()
-    monkeypatch.setattr(batch, "identify", lambda log, params: (calls.append(log), real(log, params))[1])
+    monkeypatch.setattr(batch, "identify", lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1])
     assert _run(flights, "-o", out) == 0
     assert len(calls) == 2  # resumed: three good flights, one finished before the interrupt
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
@@ -142,11 +142,11 @@ def test_killed_batch_leaves_no_partial_output_and_a_rerun_resumes(flights: Path
         "import time\n"
         "import ident.batch as b\n"
         "real, n = b.identify, []\n"
-        "def slow(log, params):\n"
+        "def slow(log, params, **kw):\n"
         "    n.append(1)\n"
         "    if len(n) == 2:\n"
         "        time.sleep(300)\n"
-        "    return real(log, params)\n"
+        "    return real(log, params, **kw)\n"
         "b.identify = slow\n"
         "from ident.cli import main\n"
         f"main(['batch', {str(flights)!r}, '-o', {str(out)!r}])\n"
@@ -164,7 +164,7 @@ def test_killed_batch_leaves_no_partial_output_and_a_rerun_resumes(flights: Path
     calls: list[Any] = []
     real = batch.identify
     try:
-        batch.identify = lambda log, params: (calls.append(log), real(log, params))[1]  # type: ignore[assignment]
+        batch.identify = lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1]  # type: ignore[assignment]
         capsys.readouterr()
         assert _run(flights, "-o", out) == 0
     finally:
@@ -197,7 +197,7 @@ def test_interrupt_while_writing_the_table(flights: Path, tmp_path: Path, monkey
     # no table (not even half of one); every finished flight in the journal, so a rerun identifies none again
     assert sorted(p.name for p in tmp_path.iterdir()) == [".results.parquet.journal", "flights"]
     monkeypatch.setattr(pd.DataFrame, "to_parquet", real_to_parquet)
-    monkeypatch.setattr(batch, "identify", lambda log, params: pytest.fail("identified again"))
+    monkeypatch.setattr(batch, "identify", lambda log, params, **kw: pytest.fail("identified again"))
     assert _run(flights, "-o", out) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
     assert pd.read_parquet(out)["mass_kg"].notna().sum() == 4  # three good flights, one with two segments
