@@ -15,19 +15,37 @@ web viewer in headless Chromium into a PNG.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from palletrone_logs import clikit, load
+from palletrone_logs import OutputError, clikit, load
+from palletrone_logs.outputs import check_output
 from palletrone_logs.samples import default_flight
 from replay.params import apply_overrides, load_profile
+
+# Rerun's Rust logger prints lines of its own (a full disk: two ERRORs and a WARN) beside the one line we print for
+# the same failure. It reads RUST_LOG when rerun is first imported, so this comes before that import; a RUST_LOG the
+# user set wins (RUST_LOG=warn brings Rerun's lines back).
+os.environ.setdefault("RUST_LOG", "off")
 
 from .blueprints import BLUEPRINTS, blueprint_name
 from .errors import ViewerError
 from .review import progress_bar, review_log, write_review
 
 PROG = "palletrone-review"
+
+
+def port(text: str) -> int:
+    """argparse ``type`` of a TCP port, 1-65535 (a usage error naming the option otherwise)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a port number 1-65535, got {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be a port number 1-65535, got {text!r}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -44,8 +62,8 @@ def build_parser() -> argparse.ArgumentParser:
                       "rerun+http://127.0.0.1:9876/proxy")
     mode.add_argument("--serve-web", action="store_true", help="serve the recording to the web viewer until Ctrl-C")
     p.add_argument("--bind", default="127.0.0.1", help="address --serve-web binds to (default: 127.0.0.1)")
-    p.add_argument("--web-port", type=int, default=9090, help="--serve-web page port (default: 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="--serve-web data port (default: 9876)")
+    p.add_argument("--web-port", type=port, default=9090, help="--serve-web page port (default: 9090)")
+    p.add_argument("--grpc-port", type=port, default=9876, help="--serve-web data port (default: 9876)")
     p.add_argument("--screenshot", metavar="OUT.png", help="render the review in headless Chromium into a PNG")
     p.add_argument("--blueprint", default="Review", help=f"layout shown first: {', '.join(BLUEPRINTS)}")
     p.add_argument("--no-compare", action="store_true", help="DOB replay only (skip the estimator comparison)")
@@ -58,6 +76,17 @@ def handle(args: argparse.Namespace) -> int:
     active = blueprint_name(args.blueprint)
     if args.bind != "127.0.0.1" and not args.serve_web:
         raise ViewerError("--bind only applies to --serve-web")
+    if args.serve_web:  # before the review is computed: a busy port is an error now, not after minutes of work
+        from .viewer import check_port_free, is_loopback
+
+        if args.web_port == args.grpc_port:
+            raise ViewerError(f"--web-port and --grpc-port are both {args.web_port}; give them different ports")
+        check_port_free(args.bind, args.grpc_port, "--grpc-port")
+        check_port_free(args.bind, args.web_port, "--web-port")
+        if not is_loopback(args.bind):
+            print(f"{PROG}: warning: --bind {args.bind} is not a loopback address: the flight is then visible on the "
+                  f"network to anyone who can reach this machine (ports {args.web_port} and {args.grpc_port})",
+                  file=sys.stderr)
     if args.connect:
         from .viewer import check_viewer_url
 
@@ -72,6 +101,12 @@ def handle(args: argparse.Namespace) -> int:
                   f"open. Open it on a machine with a display (rerun {args.output}) or use --serve-web.",
                   file=sys.stderr)
     path = Path(args.log) if args.log else default_flight()
+    inputs = [path, args.topics, args.profile]
+    check_output(args.output, inputs=inputs)  # before the work: never a directory, never the input itself
+    if args.screenshot:
+        if Path(args.screenshot).resolve() == Path(args.output).resolve():
+            raise OutputError(Path(args.screenshot), "is also the -o recording; give the screenshot another name")
+        check_output(args.screenshot, inputs=inputs)
     params = apply_overrides(load_profile(args.profile), args.set or [])
     bar = progress_bar(False if args.no_progress else None, desc=PROG)
     try:
@@ -79,7 +114,7 @@ def handle(args: argparse.Namespace) -> int:
         log = load(path, args.topics)
         bar.update(1)
         data = review_log(log, params, compare=not args.no_compare, strict=args.debug, progress=bar)
-        result = write_review(data, args.output, active=active, connect=args.connect, progress=bar)
+        result = write_review(data, args.output, active=active, connect=args.connect, progress=bar, inputs=inputs)
     finally:
         bar.close()
     out = Path(args.output)

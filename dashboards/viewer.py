@@ -6,11 +6,19 @@ drops data). ``--serve-web`` is ``rerun --serve-web --bind ADDR`` (the CLI binds
 127.0.0.1). Screenshots: the recording is served on 127.0.0.1 on free ports and Debian's ``chromium`` (headless,
 software rasteriser SwiftShader; flags from ../shared/notes/libraries.md) renders the web viewer, captured over the
 DevTools protocol once it has drawn.
+
+Our children die with us: each is started with ``prctl(PR_SET_PDEATHSIG, SIGTERM)`` on Linux (the kernel sends it
+SIGTERM when we die, even of SIGKILL), and ``--serve-web`` stops the server on SIGTERM, SIGINT and SIGHUP. The
+``rerun`` started is the CLI binary itself (one process, holding both ports), not its Python wrapper.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import ctypes.util
+import errno
+import ipaddress
 import os
 import shutil
 import signal
@@ -18,9 +26,11 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from types import FrameType
 from urllib.parse import quote
 
 from palletrone_logs.writers import atomic_path
@@ -87,16 +97,60 @@ def check_viewer_url(url: str, timeout: float = 2.0) -> None:
 
 
 def free_port(host: str = "127.0.0.1") -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
 
 
+def is_loopback(host: str) -> bool:
+    """True for ``localhost`` and the loopback addresses (127.0.0.0/8, ::1): nothing outside this machine can reach a
+    server bound there. A host name other than ``localhost`` counts as not loopback (it is not resolved)."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def _probe_host(bind: str) -> str:
+    """Where to connect to reach a server bound to ``bind`` (a wildcard address is reached on loopback)."""
+    return {"0.0.0.0": "127.0.0.1", "": "127.0.0.1", "::": "::1"}.get(bind, bind)
+
+
+def check_port_free(host: str, port: int, option: str = "") -> None:
+    """Raise :class:`ViewerError` unless a server could listen on ``host:port`` now: the port is not in use (by an
+    earlier ``--serve-web`` still running, say), ``host`` is an address of this machine, the port is allowed.
+    ``option`` (``--web-port``) is named in the hint."""
+    hint = f"; choose another with {option}" if option else ""
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as err:
+        raise ViewerError(f"--bind {host!r}: not an address or host name this machine can bind to ({err})") from err
+    family, kind, proto, _, addr = infos[0]
+    with socket.socket(family, kind, proto) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as servers do: a port left in TIME_WAIT is free
+        try:
+            s.bind(addr)
+        except OSError as err:
+            if err.errno == errno.EADDRINUSE:
+                raise ViewerError(f"port {port} on {host} is in use (another server, or a --serve-web still running)"
+                                  f"{hint}") from None
+            if err.errno == errno.EADDRNOTAVAIL:
+                raise ViewerError(f"--bind {host}: not an address of this machine") from None
+            raise ViewerError(f"cannot listen on port {port} on {host}: {err.strerror or err}{hint}") from None
+
+
+def _url_host(host: str) -> str:
+    return f"[{host}]" if ":" in host else host
+
+
 def viewer_url(host: str, web_port: int, grpc_port: int) -> str:
     """The web viewer page that opens the recording served by ``rerun --serve-web`` on ``grpc_port``."""
-    page_host = "127.0.0.1" if host in ("0.0.0.0", "::", "") else host
+    page_host = _probe_host(host)
     grpc_host = "localhost" if page_host in ("127.0.0.1", "localhost", "::1") else page_host
-    return f"http://{page_host}:{web_port}/?url=" + quote(f"rerun+http://{grpc_host}:{grpc_port}/proxy", safe="")
+    return (f"http://{_url_host(page_host)}:{web_port}/?url="
+            + quote(f"rerun+http://{_url_host(grpc_host)}:{grpc_port}/proxy", safe=""))
 
 
 def serve_command(rrd: Path, bind: str, web_port: int, grpc_port: int) -> list[str]:
@@ -110,10 +164,8 @@ def _wait_listening(host: str, port: int, proc: subprocess.Popen[bytes], timeout
         if proc.poll() is not None:
             raise ViewerError(f"the rerun web server exited with status {proc.returncode} before listening on "
                               f"{host}:{port}")
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.settimeout(0.5)
-            if s.connect_ex((host, port)) == 0:
-                return
+        with contextlib.suppress(OSError), socket.create_connection((host, port), timeout=0.5):
+            return
         time.sleep(0.1)
     raise ViewerError(f"the rerun web server did not listen on {host}:{port} within {timeout:.0f} s")
 
@@ -130,16 +182,108 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
             continue
 
 
+def _load_prctl() -> Callable[[int, int, int, int, int], int] | None:
+    """libc's ``prctl`` (Linux), loaded before any fork; ``None`` elsewhere or when libc cannot be loaded."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        fn = libc.prctl
+    except (OSError, AttributeError):
+        return None
+    fn.argtypes = [ctypes.c_int, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong, ctypes.c_ulong]
+    fn.restype = ctypes.c_int
+    return fn
+
+
+PR_SET_PDEATHSIG = 1
+_PRCTL = _load_prctl()
+
+
+def _die_with_parent() -> Callable[[], None] | None:
+    """A ``preexec_fn`` that has the kernel send the child SIGTERM when we die (``PR_SET_PDEATHSIG``), also of
+    SIGKILL, and ends the child at once if we died before it was set. ``None`` where there is no ``prctl`` (the
+    signal handlers of :func:`serve_forever` still stop the child on SIGTERM, SIGINT and SIGHUP).
+
+    The kernel sends it when the *thread* that started the child ends: children are started and stopped by the same
+    thread here (the context managers below)."""
+    prctl = _PRCTL
+    if prctl is None:
+        return None
+    parent = os.getpid()
+
+    def preexec() -> None:
+        prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        if os.getppid() != parent:  # we died between fork and prctl
+            os._exit(1)
+
+    return preexec
+
+
+def _popen(cmd: list[str], stdout: int | None, stderr: int | None) -> subprocess.Popen[bytes]:
+    """A child in its own session (so :func:`_stop` reaches its helpers) that dies with us."""
+    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=stdout, stderr=stderr, start_new_session=True,
+                            preexec_fn=_die_with_parent())
+
+
+class Stopped(BaseException):
+    """SIGTERM or SIGHUP arrived while serving (SIGINT stays :class:`KeyboardInterrupt`). A :class:`BaseException`
+    like that one, so that no ``except Exception`` on the way keeps the server running."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+
+STOP_SIGNALS = tuple(s for s in (signal.SIGTERM, signal.SIGINT, getattr(signal, "SIGHUP", None)) if s is not None)
+"""The signals that stop ``--serve-web`` (no SIGHUP on Windows)."""
+
+
+@contextlib.contextmanager
+def stop_on_signals() -> Iterator[None]:
+    """While the block runs, SIGTERM and SIGHUP raise :class:`Stopped` and SIGINT :class:`KeyboardInterrupt`, so the
+    ``finally`` of :func:`web_server` stops the server; later signals are ignored while it stops. A signal the
+    process inherited as ignored (``nohup`` ignores SIGHUP) stays ignored. Only in the main thread (Python delivers
+    signals there); elsewhere a no-op."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    stopping = False
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        nonlocal stopping
+        if stopping:
+            return
+        stopping = True
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Stopped(signum)
+
+    previous = {sig: signal.getsignal(sig) for sig in STOP_SIGNALS}
+    for sig, old in previous.items():
+        if old is not signal.SIG_IGN:
+            signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old if old is not None else signal.SIG_DFL)
+
+
 @contextlib.contextmanager
 def web_server(rrd: Path, bind: str = "127.0.0.1", web_port: int | None = None, grpc_port: int | None = None,
                timeout: float = 30.0, quiet: bool = True) -> Iterator[str]:
-    """Serve ``rrd`` to the web viewer while the block runs; yields the page URL. The server is stopped after."""
-    probe = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    """Serve ``rrd`` to the web viewer while the block runs; yields the page URL. The server is stopped after (and
+    dies with us). A port in use is a :class:`ViewerError` before the server starts."""
+    probe = _probe_host(bind)
     web = web_port or free_port(probe)
     grpc = grpc_port or free_port(probe)
+    if web == grpc:
+        raise ViewerError(f"--web-port and --grpc-port are both {web}; give them different ports")
+    check_port_free(bind, grpc, "--grpc-port")
+    check_port_free(bind, web, "--web-port")
     out = subprocess.DEVNULL if quiet else None
-    proc = subprocess.Popen(serve_command(rrd, bind, web, grpc), stdin=subprocess.DEVNULL, stdout=out, stderr=out,
-                            start_new_session=True)
+    proc = _popen(serve_command(rrd, bind, web, grpc), stdout=out, stderr=out)
     try:
         _wait_listening(probe, grpc, proc, timeout)
         _wait_listening(probe, web, proc, timeout)
@@ -149,15 +293,20 @@ def web_server(rrd: Path, bind: str = "127.0.0.1", web_port: int | None = None, 
 
 
 def serve_forever(rrd: Path, bind: str, web_port: int, grpc_port: int) -> int:
-    """``--serve-web``: serve ``rrd`` until interrupted (Ctrl-C); prints the page URL on stderr."""
-    with web_server(rrd, bind, web_port, grpc_port, quiet=False) as url:
-        print(f"serving {rrd} to the web viewer on {bind}: open {url}  (Ctrl-C to stop)", file=sys.stderr)
-        try:
+    """``--serve-web``: serve ``rrd`` until Ctrl-C (SIGINT: exit 0), SIGTERM or SIGHUP (exit 128 + the signal's
+    number, as a shell reports a process ended by it); prints the page URL on stderr. The server is stopped in every
+    case (and dies with us when we are killed outright)."""
+    try:
+        with stop_on_signals(), web_server(rrd, bind, web_port, grpc_port, quiet=False) as url:
+            print(f"serving {rrd} to the web viewer on {bind}: open {url}  (Ctrl-C to stop)", file=sys.stderr)
             while True:
                 time.sleep(1.0)
-        except KeyboardInterrupt:
-            print("stopped", file=sys.stderr)
-    return 0
+    except KeyboardInterrupt:
+        print("stopped", file=sys.stderr)
+        return 0
+    except Stopped as sig:
+        print(f"stopped ({sig})", file=sys.stderr)
+        return 128 + sig.signum
 
 
 def chromium_executable() -> str:
@@ -202,8 +351,7 @@ def _capture(chromium: str, url: str, window: tuple[int, int], settle_s: float, 
     with tempfile.TemporaryDirectory(prefix="chromium-") as prof:
         cmd = [chromium, *CHROMIUM_FLAGS, f"--user-data-dir={prof}", f"--window-size={window[0]},{window[1]}",
                "--remote-debugging-address=127.0.0.1", "--remote-debugging-port=0", url]
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                start_new_session=True)
+        proc = _popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             return asyncio.run(asyncio.wait_for(_devtools_capture(Path(prof), proc, window, settle_s), timeout))
         except TimeoutError as err:

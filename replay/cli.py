@@ -9,15 +9,18 @@ Commands::
     palletrone-replay analyze [--set K=V ...] [--json] [--plots DIR]
     palletrone-replay regress PATH... [--baselines DIR] [--update] [--junit OUT.xml]   (from ident, see _plugin)
 
-Every command takes ``--profile NAME|FILE`` (default ``paper``) and ``--set key=value`` overrides.
+Every command takes ``--profile NAME|FILE`` (default ``paper``) and ``--set key=value`` overrides. ``estimate`` and
+``whatif`` report physical figures, so a log failing a unit/frame quality check is refused (one line naming the file
+and the check, exit 2) unless ``--ignore-quality`` (then the failed checks are warnings).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,14 +28,60 @@ import numpy as np
 
 from palletrone_logs import clikit, load
 from palletrone_logs.errors import OutputError
+from palletrone_logs.outputs import check_output
 from palletrone_logs.samples import default_flight
-from replay.params import Params, apply_overrides, load_profile
+from replay.params import ParameterError, Params, apply_overrides, load_profile
 
 PROG = "palletrone-replay"
+MAX_DURATION_S = 3600.0
+"""Longest ``simulate --duration``: an hour at the control rate (3.6 million steps at 1 kHz), beyond any flight."""
 
 
 def _params(args: argparse.Namespace, extra: Sequence[str] = ()) -> Params:
     return apply_overrides(load_profile(args.profile), [*extra, *(args.set or [])])
+
+
+def number(low: float, *, low_open: bool = False, high: float = math.inf, unit: str = "") -> Callable[[str], float]:
+    """argparse ``type`` of a numeric option: a finite float >= ``low`` (> ``low`` when ``low_open``) and <= ``high``.
+    A nan, inf or out-of-range value is a usage error naming the option (argparse adds "argument --NAME:")."""
+    what = (f"a finite number{f' of {unit}' if unit else ''} {'>' if low_open else '>='} {low:g}"
+            + (f" and <= {high:g}" if math.isfinite(high) else ""))
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, got {text!r}") from None
+        if not math.isfinite(value) or not (value > low if low_open else value >= low) or value > high:
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+def count(text: str) -> int:
+    """argparse ``type`` of an integer option >= 0 (a noise seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _ignore_quality(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--ignore-quality", action="store_true",
+                   help="replay a log even when it fails a unit/frame quality check (g units, FLU, deg/s, xyzw "
+                        "quaternion, ENU pose, thrust in grams...); the failed checks become warnings")
+
+
+def _gate(log: Any, params: Params, args: argparse.Namespace) -> list[str]:
+    """The quality gate of the replays (:func:`palletrone_logs.quality.gate`): a log failing a unit/frame check is
+    refused (exit 2, one line naming the file and the check) unless ``--ignore-quality``: then its warnings."""
+    from palletrone_logs.quality import gate
+
+    return gate(log, nominal_mass_kg=params.nominal.mass, ignore=args.ignore_quality)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -51,10 +100,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("scenario", choices=list(SCENARIOS))
     p.add_argument("-o", "--output", required=True, help="output log (.mcap, .db3 or .bag)")
     p.add_argument("--format", choices=["mcap", "db3", "bag"], help="output format (default: by the suffix)")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed (default 0)")
-    p.add_argument("--duration", type=float, help="seconds (default: the scenario's own)")
+    p.add_argument("--seed", type=count, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--duration", type=number(0.0, low_open=True, high=MAX_DURATION_S, unit="seconds"),
+                   help=f"seconds, at most {MAX_DURATION_S:g} (default: the scenario's own)")
     p.add_argument("--compress", action="store_true", help="compressed chunks (MCAP zstd, ROS 1 lz4)")
-    p.add_argument("--log-rate", type=float, metavar="HZ",
+    p.add_argument("--log-rate", type=number(0.0, low_open=True, unit="Hz"), metavar="HZ",
                    help="keep imu and wrench_cmd at the control rate and log the other streams at HZ (smaller files)")
     _common(p)
 
@@ -64,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     out = p.add_mutually_exclusive_group()
     out.add_argument("-o", "--output", help="write the estimates as OUT.parquet (or .csv)")
     out.add_argument("--json", action="store_true", help="summary and deviation as JSON")
+    _ignore_quality(p)
     _common(p)
 
     p = sub.add_parser("whatif", help="re-simulate a flight, driven by its human wrench, with changed parameters")
@@ -72,7 +123,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", help="the re-simulated flight: .mcap/.db3/.bag (a log) or .parquet/.csv "
                                           "(trajectories side by side)")
     p.add_argument("--json", action="store_true", help="the comparison as JSON")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=count, default=0, help="sensor-noise seed (default 0)")
+    _ignore_quality(p)
     _common(p)
 
     p = sub.add_parser("analyze", help="Eq. 10-14, Fig. 5: Bode, small gain, pole check, payload limits")
@@ -97,18 +149,23 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                f"or give --format")
     if out.suffix.lower().lstrip(".") != fmt:
         out = out.with_name(out.name + f".{fmt}")
+    check_output(out, inputs=[args.profile])  # before the simulation: never a directory, never an input
     sc = get_scenario(args.scenario)
     params = _params(args, sc.overrides)
-    if args.duration is not None and args.duration <= 0:
-        raise OutputError(out, f"--duration must be positive, got {args.duration}")
-    if args.log_rate is not None and not 0 < args.log_rate <= params.loop.rate_hz:
-        raise OutputError(out, f"--log-rate must be in (0, {params.loop.rate_hz:g}] Hz, got {args.log_rate}")
+    rate = params.loop.rate_hz
+    if args.duration is not None and round(args.duration * rate) < 1:  # > 0 and finite: checked by argparse
+        raise ParameterError(f"--duration {args.duration:g} s is shorter than one control step ({1 / rate:g} s at "
+                             f"loop.rate_hz = {rate:g} Hz)")
+    if args.log_rate is not None and not 0 < args.log_rate <= rate:
+        raise ParameterError(f"--log-rate must be in (0, {rate:g}] Hz (loop.rate_hz), got {args.log_rate:g}")
     result = run_scenario(sc, params, seed=args.seed, duration=args.duration)
+    steps = result.t.shape[0]
     notes = (f"scenario {sc.name}: {sc.description}", f"seed {args.seed}", *(f"{k}: {v}" for k, v in sc.notes.items()),
              *(f"--set {s}" for s in args.set or []))
     log = to_flight_log(result, params, name=sc.name, notes=notes, aux_rate_hz=args.log_rate)
-    write(log, out, compress=args.compress)
-    print(f"wrote {out}: {sc.name}, {result.t.shape[0]} control steps ({result.t.shape[0] / params.loop.rate_hz:.1f}"
+    del result  # the log holds what is written: the simulation's ~0.45 GB (10 minutes) is released before writing
+    write(log, out, compress=args.compress, inputs=[args.profile])
+    print(f"wrote {out}: {sc.name}, {steps} control steps ({steps / params.loop.rate_hz:.1f}"
           f" s at {params.loop.rate_hz:g} Hz), {log.message_count} samples in {len(log)} streams")
     return clikit.EXIT_OK
 
@@ -117,16 +174,22 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     from replay.estimate import estimate, summary
 
     path = Path(args.log) if args.log else default_flight()
+    inputs = [path, args.topics, args.profile]
+    if args.output:
+        if Path(args.output).suffix.lower() not in (".parquet", ".csv"):
+            raise OutputError(Path(args.output), "estimate writes .parquet or .csv")
+        check_output(args.output, inputs=inputs)
     log = load(path, args.topics)
-    res = estimate(log, _params(args))
+    params = _params(args)
+    quality = _gate(log, params, args)
+    res = estimate(log, params)
+    res.warnings[:0] = quality
     if args.output:
         from palletrone_logs.tabular import write_parquet
         from palletrone_logs.writers import atomic_path
 
         target = Path(args.output)
-        if target.suffix.lower() not in (".parquet", ".csv"):
-            raise OutputError(target, "estimate writes .parquet or .csv")
-        with atomic_path(target) as tmp:
+        with atomic_path(target, inputs=inputs) as tmp:
             if target.suffix.lower() == ".parquet":
                 write_parquet(res.table, tmp)
             else:
@@ -159,17 +222,25 @@ def format_estimate(path: Path, res: Any) -> str:
 
 
 def cmd_whatif(args: argparse.Namespace) -> int:
-    from replay.whatif import whatif
+    from replay.whatif import check_output_suffix, whatif
 
     if not args.set:
         raise OutputError(Path(args.log), "whatif needs at least one --set KEY=VALUE to change")
+    inputs = [args.log, args.topics, args.profile]
+    if args.output:  # before the re-simulation
+        check_output_suffix(Path(args.output))
+        check_output(args.output, inputs=inputs)
     log = load(Path(args.log), args.topics)
     base = load_profile(args.profile)
+    quality = _gate(log, base, args)
     res = whatif(log, base, apply_overrides(base, args.set), seed=args.seed)
+    if quality:
+        res.report["warnings"] = [*quality, *res.report.get("warnings", [])]
     if args.output:
-        res.write(Path(args.output))
+        res.write(Path(args.output), inputs=inputs)
         print(f"wrote {args.output}", file=sys.stderr if args.json else sys.stdout)
-    print(json.dumps(res.report, indent=2) if args.json else res.format())
+    print(json.dumps(res.report, indent=2) if args.json else
+          "\n".join([res.format(), *(f"  warning: {w}" for w in res.report.get("warnings", []))]))
     return clikit.EXIT_OK
 
 

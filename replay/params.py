@@ -16,10 +16,13 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import fnmatch
+import math
+import stat
 import tomllib
 import types
 import typing
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -252,7 +255,11 @@ def _convert(value: Any, tp: Any, key: str) -> Any:
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise ParameterError(f"{key}: expected a number, got {value!r}")
-        return float(value)
+        try:
+            return float(value)
+        except OverflowError:  # an integer beyond any float
+            raise ParameterError(f"{key}: expected a number, got an integer of {int(value).bit_length()} bits, "
+                                 f"beyond any float") from None
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ParameterError(f"{key}: expected an integer, got {value!r}")
@@ -301,22 +308,113 @@ def params_from_dict(data: Mapping[str, Any]) -> Params:
     return params
 
 
-def _validate(p: Params) -> None:
-    def positive(key: str, value: float) -> None:
-        if not value > 0:
-            raise ParameterError(f"{key} must be > 0, got {value}")
+@dataclass(frozen=True)
+class _Range:
+    """The values a numeric parameter may take: finite (``inf`` only where ``allow_inf``), ``lo`` <= x (< x when
+    ``lo_open``), x <= ``hi``; on ``|x|`` when ``magnitude``. ``unit`` is shown in the message."""
 
-    positive("vehicle.mass", p.vehicle.mass)
-    positive("vehicle.gravity", p.vehicle.gravity)
-    for i, j in enumerate(p.vehicle.inertia):
-        positive(f"vehicle.inertia[{i}]", j)
-    positive("nominal.mass", p.nominal.mass)
-    for i, j in enumerate(p.nominal.inertia):
-        positive(f"nominal.inertia[{i}]", j)
-    if p.nominal.max_mass_ratio < 1:
-        raise ParameterError(f"nominal.max_mass_ratio must be >= 1, got {p.nominal.max_mass_ratio}")
-    positive("nominal.handle_arm", abs(p.nominal.handle_arm))
-    positive("loop.rate_hz", p.loop.rate_hz)
+    lo: float
+    hi: float
+    unit: str = ""
+    lo_open: bool = False
+    allow_inf: bool = False
+    magnitude: bool = False
+    note: str = ""
+
+    def problem(self, value: float) -> str | None:
+        """Why ``value`` is out of range (``None`` when it is fine)."""
+        if math.isnan(value) or (math.isinf(value) and not self.allow_inf):
+            return f"must be {self.describe()}" if self.allow_inf else "must be a finite number"
+        x = abs(value) if self.magnitude else value
+        if (x > self.lo if self.lo_open else x >= self.lo) and x <= self.hi:
+            return None
+        return f"must be {self.describe()}"
+
+    def describe(self) -> str:
+        low = f"{'> ' if self.lo_open else '>= '}{self.lo:g}"
+        high = "" if math.isinf(self.hi) else f" and <= {self.hi:g}"
+        unit = f" {self.unit}" if self.unit else ""
+        what = f"nonzero, |x| {low}{high}" if self.magnitude else f"{low}{high}"
+        return f"{what}{unit}{f' ({self.note})' if self.note else ''}"
+
+
+# The range of every numeric parameter, by dotted key ("*" matches one level; an array's range applies to each entry).
+# Lower bounds follow the physics (masses, inertias, rates > 0; gains, noise, time constants >= 0); upper bounds are
+# generous (orders of magnitude beyond any multirotor) and keep the arithmetic finite: 1e308 kg or a 1e9 s latency
+# would only overflow or exhaust memory later. The first matching key wins; a key with no entry must still be finite
+# (tests/replay/test_params_hardening.py checks that every key has one).
+_RANGES: tuple[tuple[str, _Range], ...] = (
+    ("vehicle.mass", _Range(1e-3, 1e4, "kg")),
+    ("vehicle.inertia", _Range(1e-6, 1e4, "kg m^2")),
+    ("vehicle.com", _Range(-100.0, 100.0, "m")),
+    ("vehicle.handle", _Range(-100.0, 100.0, "m")),
+    ("vehicle.gravity", _Range(0.0, 100.0, "m/s^2", lo_open=True)),
+    ("vehicle.rotors.r_arm", _Range(1e-3, 100.0, "m")),
+    ("vehicle.rotors.l_servo", _Range(-100.0, 100.0, "m")),
+    ("vehicle.rotors.xi", _Range(0.0, 1.0, "m")),
+    ("vehicle.rotors.arm_angles_deg", _Range(-360.0, 360.0, "deg")),
+    ("vehicle.rotors.thrust_min", _Range(0.0, 1e6, "N")),
+    ("vehicle.rotors.thrust_max", _Range(0.0, 1e6, "N", lo_open=True)),
+    ("vehicle.rotors.servo_limit", _Range(0.0, math.pi, "rad", lo_open=True)),
+    ("vehicle.rotors.*_time_constant", _Range(0.0, 10.0, "s")),
+    ("sensors.accel_noise_std", _Range(0.0, 100.0, "m/s^2")),
+    ("sensors.accel_bias", _Range(-100.0, 100.0, "m/s^2")),
+    ("sensors.gyro_noise_std", _Range(0.0, 100.0, "rad/s")),
+    ("sensors.gyro_bias", _Range(-100.0, 100.0, "rad/s")),
+    ("sensors.attitude_noise_std", _Range(0.0, math.pi, "rad")),
+    ("sensors.pose_rate_hz", _Range(0.0, 1e5, "Hz", lo_open=True)),
+    ("sensors.pose_latency_s", _Range(0.0, 10.0, "s")),
+    ("sensors.position_noise_std", _Range(0.0, 100.0, "m")),
+    ("sensors.velocity_noise_std", _Range(0.0, 100.0, "m/s")),
+    ("nominal.mass", _Range(1e-3, 1e4, "kg")),
+    ("nominal.max_mass_ratio", _Range(1.0, 100.0)),
+    ("nominal.inertia", _Range(1e-6, 1e4, "kg m^2")),
+    ("nominal.handle_arm", _Range(1e-3, 100.0, "m", magnitude=True)),
+    ("loop.rate_hz", _Range(1.0, 1e5, "Hz")),
+    ("dob.*.*.cutoff", _Range(0.0, 1e5, "rad/s", lo_open=True)),
+    ("dob.*.*.damping", _Range(0.0, 100.0, lo_open=True)),
+    ("admittance.*.M", _Range(0.0, 1e6)),
+    ("admittance.*.D", _Range(0.0, 1e6, lo_open=True)),
+    ("admittance.*.deadzone", _Range(0.0, 1e6)),
+    ("pid.*.*.D", _Range(0.0, 1e6)),
+    ("pid.*.*.P", _Range(0.0, 1e6)),
+    ("pid.*.*.I", _Range(0.0, 1e6)),
+    ("pid.*.*.limit", _Range(0.0, math.inf, lo_open=True, allow_inf=True, note="inf for none")),
+    ("pid.derivative_cutoff", _Range(0.0, 1e5, "rad/s", lo_open=True)),
+    ("pid.rate_inertia", _Range(1e-6, 1e4, "kg m^2")),
+)
+
+
+def _range_for(key: str) -> _Range | None:
+    """The :data:`_RANGES` entry of ``key`` (``vehicle.inertia[2]`` -> ``vehicle.inertia``)."""
+    parts = key.partition("[")[0].split(".")
+    for pattern, rng in _RANGES:
+        pat = pattern.split(".")
+        if len(pat) == len(parts) and all(fnmatch.fnmatchcase(k, q) for k, q in zip(parts, pat, strict=True)):
+            return rng
+    return None
+
+
+def _numeric_leaves(obj: Any, prefix: str = "") -> Iterator[tuple[str, float]]:
+    """(dotted key, value) of every float in the tree under ``obj`` (array entries as ``key[i]``)."""
+    for f in dataclasses.fields(obj):
+        key = _join(prefix, f.name)
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value):
+            yield from _numeric_leaves(value, key)
+        elif isinstance(value, tuple):
+            yield from ((f"{key}[{i}]", v) for i, v in enumerate(value) if isinstance(v, float))
+        elif isinstance(value, float):
+            yield key, value
+
+
+def _validate(p: Params) -> None:
+    for key, value in _numeric_leaves(p):
+        rng = _range_for(key)
+        problem = rng.problem(value) if rng else (None if math.isfinite(value) else "must be a finite number")
+        if problem:
+            raise ParameterError(f"{key} {problem}, got {value!r}")
+    # what a single range cannot say
     if p.loop.discretization not in METHODS:
         raise ParameterError(f"loop.discretization must be one of {', '.join(METHODS)}, got {p.loop.discretization!r}")
     r = p.vehicle.rotors
@@ -324,37 +422,16 @@ def _validate(p: Params) -> None:
         raise ParameterError("vehicle.rotors.arm_angles_deg and vehicle.rotors.spin need 4 entries each")
     if any(s not in (-1, 1) for s in r.spin):
         raise ParameterError(f"vehicle.rotors.spin entries must be +1 or -1, got {r.spin}")
-    if not 0 <= r.thrust_min < r.thrust_max:
+    if not r.thrust_min < r.thrust_max:
         raise ParameterError(f"need 0 <= vehicle.rotors.thrust_min < thrust_max, got {r.thrust_min}, {r.thrust_max}")
-    positive("vehicle.rotors.servo_limit", r.servo_limit)
-    positive("vehicle.rotors.r_arm", r.r_arm)
-    for name in ("motor_time_constant", "servo_time_constant"):
-        if getattr(r, name) < 0:
-            raise ParameterError(f"vehicle.rotors.{name} must be >= 0")
     for axis in ("horizontal", "vertical"):
         q: LowPass = getattr(p.dob.translational, axis)
-        positive(f"dob.translational.{axis}.cutoff", q.cutoff)
         if q.order not in (1, 2):  # relative degree >= 1 (paper Sec. III-A)
             raise ParameterError(f"dob.translational.{axis}.order must be 1 or 2, got {q.order}")
     for axis in ("roll", "pitch", "yaw"):
         q = getattr(p.dob.rotational, axis)
-        positive(f"dob.rotational.{axis}.cutoff", q.cutoff)
         if q.order != 2:  # relative degree >= 2 so that Q_r * J s is proper (paper Sec. III-A)
             raise ParameterError(f"dob.rotational.{axis}.order must be 2 (relative degree >= 2), got {q.order}")
-    for axis in ("horizontal", "vertical", "yaw"):
-        a: AdmittanceAxis = getattr(p.admittance, axis)
-        if a.M < 0 or a.deadzone < 0:
-            raise ParameterError(f"admittance.{axis}: M and deadzone must be >= 0, got M={a.M}, deadzone={a.deadzone}")
-        positive(f"admittance.{axis}.D", a.D)
-    positive("pid.derivative_cutoff", p.pid.derivative_cutoff)
-    for i, j in enumerate(p.pid.rate_inertia):
-        positive(f"pid.rate_inertia[{i}]", j)
-    for loop in ("position", "velocity", "attitude", "rate"):
-        group = getattr(p.pid, loop)
-        for f in dataclasses.fields(group):
-            g: PidGains = getattr(group, f.name)
-            if g.limit <= 0:
-                raise ParameterError(f"pid.{loop}.{f.name}.limit must be > 0 (inf for none), got {g.limit}")
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -373,10 +450,7 @@ def load_profile(name_or_path: str | Path = DEFAULT_PROFILE) -> Params:
     source: str
     path = Path(name_or_path)
     if isinstance(name_or_path, Path) or path.suffix == ".toml" or path.is_file():
-        try:
-            text = path.read_text(encoding="utf-8")
-        except OSError as err:
-            raise ParameterError(f"cannot read parameter file {str(path)!r}: {err.strerror or err}") from err
+        text = _read_parameter_file(path)
         source = str(path)
     else:
         res = resources.files("replay").joinpath("profiles", f"{name_or_path}.toml")
@@ -388,12 +462,30 @@ def load_profile(name_or_path: str | Path = DEFAULT_PROFILE) -> Params:
         source = f"profile {name_or_path!r}"
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
+    except ValueError as err:  # TOMLDecodeError, or int()'s own error that tomllib lets through
         raise ParameterError(f"{source}: invalid TOML: {err}") from err
     try:
         return params_from_dict(data)
     except ParameterError as err:
         raise ParameterError(f"{source}: {err}") from err
+
+
+def _read_parameter_file(path: Path) -> str:
+    """The text of a TOML parameter file; :class:`ParameterError` naming the file for one we cannot read, one that is
+    not a regular file (a FIFO would block for ever) or one that is not UTF-8 text (a binary file)."""
+    where = f"parameter file {str(path)!r}"
+    try:
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise ParameterError(f"cannot read {where}: not a regular file")
+        data = path.read_bytes()
+    except OSError as err:
+        raise ParameterError(f"cannot read {where}: {err.strerror or err}") from err
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ParameterError(f"{where} is not a TOML text file: byte 0x{data[err.start]:02x} at offset {err.start} "
+                             f"is not UTF-8") from None
 
 
 def _leaf_keys(cls: Any, prefix: str = "") -> list[str]:
@@ -411,11 +503,13 @@ def valid_keys() -> list[str]:
     return _leaf_keys(Params)
 
 
-def _parse_value(text: str) -> Any:
+def _parse_value(text: str, key: str) -> Any:
     try:
         return tomllib.loads(f"v = {text}")["v"]
     except tomllib.TOMLDecodeError:
         return text  # a bare word, accepted only where a string is expected
+    except ValueError as err:  # tomllib lets int()'s own errors through (an integer of more than 4300 digits)
+        raise ParameterError(f"{key}: cannot read the value: {str(err).partition(';')[0]}") from None
 
 
 def _replace_path(obj: Any, names: list[str], raw: Any, done: str) -> Any:
@@ -447,6 +541,6 @@ def apply_overrides(params: Params, overrides: Iterable[str]) -> Params:
         key = key.strip()
         if not sep or not key:
             raise ParameterError(f"override {item!r} is not of the form key=value")
-        params = _replace_path(params, key.split("."), _parse_value(value.strip()), "")
+        params = _replace_path(params, key.split("."), _parse_value(value.strip(), key), "")
     _validate(params)
     return params
