@@ -1,8 +1,8 @@
 """The README's test command sets up what its tests need on a fresh machine, the browser included (issue 12, item 12).
 
 ``make test`` used to rely on ``.ci/run`` to install Debian's chromium, so on a fresh machine without it the screenshot
-test failed. Now ``make test`` runs ``scripts/ensure_browser.sh``; these tests run that script against a stub ``apt-get``
-on a PATH without chromium, so no package is installed by the suite itself.
+test failed. Now ``make test`` runs ``scripts/ensure_browser.sh``; these tests run that script against a stub
+``apt-get`` on a PATH without chromium, so no package is installed by the suite itself.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ SCRIPT = ROOT / "scripts" / "ensure_browser.sh"
 
 
 def _stub_bin(tmp_path: Path) -> tuple[Path, Path]:
-    """A bin directory holding only ``id``, ``chmod`` and a stub ``apt-get`` that records its arguments and, on ``install``,
-    puts an executable ``chromium`` into the same directory (as Debian's package puts one on PATH)."""
+    """A bin directory holding only ``id``, ``chmod`` and a stub ``apt-get`` that records its arguments and, on
+    ``install``, puts an executable ``chromium`` into the same directory (as Debian's package puts one on PATH)."""
     bindir = tmp_path / "bin"
     bindir.mkdir()
     calls = tmp_path / "apt-calls.txt"
@@ -76,7 +76,7 @@ def test_browser_present_installs_nothing(tmp_path: Path) -> None:
 
 
 def test_no_apt_get_is_a_warning_not_a_failure(tmp_path: Path) -> None:
-    bindir, calls = _stub_bin(tmp_path)
+    bindir, _calls = _stub_bin(tmp_path)
     (bindir / "apt-get").unlink()
     res = _run(bindir, tmp_path)
     assert res.returncode == 0
