@@ -75,7 +75,7 @@ from palletrone_logs.readers import SUFFIX_FORMAT
 from palletrone_logs.writers import atomic_path
 from replay.params import apply_overrides, load_profile
 
-from .cli import add_ignore_quality, identify
+from .cli import identify
 
 PROG = "palletrone-ident batch"
 HASH_CHUNK = 1 << 20
@@ -927,7 +927,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lock-wait", type=float, default=LOCK_WAIT_S, metavar="SECONDS",
                    help="when another batch is writing the same table, wait this long for it to finish (default "
                         f"{LOCK_WAIT_S:g}; 0: refuse at once)")
-    add_ignore_quality(p)
+    clikit.add_ignore_quality(p)
     clikit.add_debug(p)
     return p
 

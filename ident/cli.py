@@ -145,17 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="paper", help="parameter profile (the controller's nominal values)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
     p.add_argument("--json", action="store_true")
-    add_ignore_quality(p)
+    clikit.add_ignore_quality(p)
     clikit.add_debug(p)
     return p
-
-
-def add_ignore_quality(p: argparse.ArgumentParser) -> None:
-    """``--ignore-quality``: analyse a log that fails a unit/frame quality check (refused by default), its failed
-    checks then warnings of the report."""
-    p.add_argument("--ignore-quality", action="store_true",
-                   help="analyse the log even when it fails a unit/frame quality check (g units, FLU, deg/s, xyzw "
-                        "quaternion, ENU pose, thrust in grams...); the failed checks become warnings")
 
 
 def handle(args: argparse.Namespace) -> int:

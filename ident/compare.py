@@ -452,9 +452,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated, from {', '.join(ESTIMATORS)} (default {','.join(DEFAULT_ESTIMATORS)})")
     p.add_argument("--json", action="store_true", help="the report as JSON")
     p.add_argument("-o", "--output", metavar="OUT.parquet", help="every estimator's time series")
-    from .cli import add_ignore_quality
 
-    add_ignore_quality(p)
+    clikit.add_ignore_quality(p)
     clikit.add_debug(p)
     return p
 

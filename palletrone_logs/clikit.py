@@ -22,6 +22,14 @@ def add_debug(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--debug", action="store_true", help="show a traceback on errors")
 
 
+def add_ignore_quality(parser: argparse.ArgumentParser) -> None:
+    """``--ignore-quality``: analyse a log that fails a unit/frame quality check (refused by default,
+    :func:`palletrone_logs.quality.gate`), its failed checks then warnings of the report."""
+    parser.add_argument("--ignore-quality", action="store_true",
+                        help="analyse the log even when it fails a unit/frame quality check (g units, FLU, deg/s, "
+                             "xyzw quaternion, ENU pose, thrust in grams...); the failed checks become warnings")
+
+
 def run(prog: str, parser: argparse.ArgumentParser, handler: Callable[[argparse.Namespace], int],
         argv: Sequence[str] | None = None) -> int:
     """Parse ``argv``, call ``handler(args)``, and turn our errors into one line on stderr and an exit status."""

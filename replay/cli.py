@@ -70,12 +70,6 @@ def count(text: str) -> int:
     return value
 
 
-def _ignore_quality(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--ignore-quality", action="store_true",
-                   help="replay a log even when it fails a unit/frame quality check (g units, FLU, deg/s, xyzw "
-                        "quaternion, ENU pose, thrust in grams...); the failed checks become warnings")
-
-
 def _gate(log: Any, params: Params, args: argparse.Namespace) -> list[str]:
     """The quality gate of the replays (:func:`palletrone_logs.quality.gate`): a log failing a unit/frame check is
     refused (exit 2, one line naming the file and the check) unless ``--ignore-quality``: then its warnings."""
@@ -114,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
     out = p.add_mutually_exclusive_group()
     out.add_argument("-o", "--output", help="write the estimates as OUT.parquet (or .csv)")
     out.add_argument("--json", action="store_true", help="summary and deviation as JSON")
-    _ignore_quality(p)
+    clikit.add_ignore_quality(p)
     _common(p)
 
     p = sub.add_parser("whatif", help="re-simulate a flight, driven by its human wrench, with changed parameters")
@@ -124,7 +118,7 @@ def build_parser() -> argparse.ArgumentParser:
                                           "(trajectories side by side)")
     p.add_argument("--json", action="store_true", help="the comparison as JSON")
     p.add_argument("--seed", type=count, default=0, help="sensor-noise seed (default 0)")
-    _ignore_quality(p)
+    clikit.add_ignore_quality(p)
     _common(p)
 
     p = sub.add_parser("analyze", help="Eq. 10-14, Fig. 5: Bode, small gain, pole check, payload limits")
