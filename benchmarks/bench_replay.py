@@ -26,11 +26,20 @@ What is measured (all in one process, ``--repeat`` times each; the table shows m
     timed alone, its inputs prepared beforehand (so the ratio favours the loop). The loop's outputs are checked
     against ``estimate``'s table on the slice.
 
-Targets shown beside the numbers: numba >= 1 M steps/s; estimate <= 0.5 s and >= 100x the per-sample loop.
+(c) Memory, each in a new process, its own peak resident size (``VmHWM``: :mod:`benchmarks.rss`) and wall time:
+    ``palletrone-replay simulate SCENARIO --duration 60*MINUTES -o F.mcap`` (``--cli-runs`` times: simulate, the
+    flight log, the MCAP writer) and ``simulate()`` alone (the runs of (a) in new processes). With
+    ``--baseline-tree PATH`` (another checkout, e.g. ``git worktree add /tmp/old HEAD``) the same runs import that
+    tree's code, alternately with ours.
+
+Targets shown beside the numbers: numba >= 1 M steps/s; estimate <= 0.5 s and >= 100x the per-sample loop; the
+command's peak RSS (median) <= ``--max-rss-mib`` (1536 MiB, issue 12's "1.5 GB" for 10 minutes). Exit status 1, with
+a ``FAIL:`` line, when that bound is exceeded.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
+    .venv/bin/python benchmarks/bench_replay.py --memory-only --baseline-tree /tmp/old   # (c) only, beside old code
     .venv/bin/python benchmarks/bench_replay.py --minutes 1 --repeat 3      # quicker
 """
 
@@ -154,10 +163,11 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     return rows, result, info
 
 
-def _first_call_in_new_process(args: argparse.Namespace) -> float:
+def _first_call_in_new_process(args: argparse.Namespace, tree: Path | None = None) -> float:
     """Seconds of one ``simulate()`` (the same run) in a new Python process, after its imports and loading the
-    compiled loop: what a command-line run pays, the process's memory all fresh."""
-    import subprocess
+    compiled loop: what a command-line run pays, the process's memory all fresh. ``tree``: the checkout whose code
+    it imports (ours by default); the run (with the process's peak RSS) is kept in :data:`_RUNS`."""
+    from benchmarks.rss import run_code
 
     code = (
         "import sys, time; sys.path.insert(0, sys.argv[1]); from benchmarks.bench_replay import _inputs; "
@@ -166,9 +176,73 @@ def _first_call_in_new_process(args: argparse.Namespace) -> float:
         "kw = _inputs(p, sys.argv[3], s); t0 = time.perf_counter(); "
         "simulate(p, s, seed=int(sys.argv[4]), engine='numba', **kw); print(time.perf_counter() - t0)"
     )
-    out = subprocess.run([sys.executable, "-c", code, str(ROOT), str(args.minutes), args.scenario, str(args.seed)],
-                         check=True, capture_output=True, text=True)  # fmt: skip
-    return float(out.stdout.strip().splitlines()[-1])
+    root = Path(tree or ROOT).resolve()
+    run = run_code(code, [str(root), str(args.minutes), args.scenario, str(args.seed)], tree=root)
+    if run.returncode != 0:
+        raise SystemExit(f"simulate() in a new process ({root}) failed: {run.stderr}")
+    _RUNS.setdefault(("simulate()", str(root)), []).append(run)
+    return float(run.stdout.strip().splitlines()[-1])
+
+
+_RUNS: dict[tuple[str, str], list[Any]] = {}
+MAX_RSS_MIB = 1536.0  # issue 12: simulate of 10 minutes <= 1.5 GB peak RSS
+
+
+def bench_memory(args: argparse.Namespace) -> tuple[list[str], float]:
+    """(c): ``palletrone-replay simulate`` to MCAP and ``simulate()`` alone in new processes, ours and (with
+    ``--baseline-tree``) the baseline's alternately; the table's lines and our command's median peak in MiB."""
+    import tempfile
+
+    from benchmarks.rss import run_entry
+
+    trees = [("ours", ROOT.resolve())] + ([("baseline", args.baseline_tree.resolve())] if args.baseline_tree else [])
+    seconds = 60.0 * args.minutes
+    with tempfile.TemporaryDirectory(prefix="bench-replay-") as tmp:
+        for i in range(args.cli_runs):
+            for label, tree in trees:
+                out = Path(tmp) / f"{label}{i}.mcap"
+                run = run_entry("replay.cli:main", ["simulate", args.scenario, "--duration", f"{seconds:g}",
+                                                    "--seed", str(args.seed), "-o", str(out)],
+                                tree=tree, prog="palletrone-replay")  # fmt: skip
+                if run.returncode != 0:
+                    raise SystemExit(f"palletrone-replay simulate ({tree}) failed: {run.stderr}")
+                run.stdout = f"{out.stat().st_size / 2**20:.0f} MiB"
+                out.unlink()
+                _RUNS.setdefault(("cli", str(tree)), []).append(run)
+    if args.memory_only:
+        for _ in range(args.fresh_processes):
+            for _label, tree in trees:
+                _first_call_in_new_process(args, tree)
+    elif args.baseline_tree is not None:  # ours ran in (a)
+        for _ in range(args.fresh_processes):
+            _first_call_in_new_process(args, args.baseline_tree)
+    lines = [
+        "",
+        f"**(c) memory**, each run in a new process: peak RSS (VmHWM of the process) and wall time, medians (target: "
+        f"the command <= {args.max_rss_mib:g} MiB)",
+        "",
+        "| run | code | peak RSS | every run | time | every run |",
+        "|---|---|---:|---|---:|---|",
+    ]
+    ours = float("nan")
+    what = {"cli": f"`palletrone-replay simulate {args.scenario} --duration {seconds:g} -o F.mcap`",
+            "simulate()": "`simulate()` alone (imports, compiled loop loaded, the run; time: the call only)"}
+    for kind in ("cli", "simulate()"):
+        for label, tree in trees:
+            runs = _RUNS.get((kind, str(tree)), [])
+            if not runs:
+                continue
+            peak = statistics.median(r.peak_mib for r in runs)
+            secs = [r.seconds for r in runs] if kind == "cli" else [float(r.stdout.strip().splitlines()[-1])
+                                                                   for r in runs]
+            mark = ""
+            if kind == "cli" and label == "ours":
+                ours, mark = peak, " ✓" if peak <= args.max_rss_mib else " ✗"
+            size = f" ({runs[0].stdout})" if kind == "cli" else ""
+            lines.append(f"| {what[kind]}{size} | {label} (`{tree}`) | {peak:.0f} MiB{mark} | "
+                         f"{', '.join(f'{r.peak_mib:.0f}' for r in runs)} | {_fmt_s(statistics.median(secs))} | "
+                         f"{', '.join(_fmt_s(x) for x in secs)} |")
+    return lines, ours
 
 
 # -- (b) estimator -----------------------------------------------------------------------------------------------------
@@ -318,19 +392,35 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fresh-processes", type=int, default=5,
                     help="new processes timing a first simulate() call each (5; 0 skips)")  # fmt: skip
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    ap.add_argument("--baseline-tree", type=Path, metavar="PATH",
+                    help="also measure (c) importing this checkout's code (e.g. a worktree of an older commit)")
+    ap.add_argument("--cli-runs", type=int, default=1, help="runs of the simulate command per tree in (c) (1)")
+    ap.add_argument("--memory-only", action="store_true", help="only (c), the memory runs")
+    ap.add_argument("--max-rss-mib", type=float, default=MAX_RSS_MIB,
+                    help=f"bound on the simulate command's peak RSS (default {MAX_RSS_MIB:g} MiB)")
     args = ap.parse_args(argv)
-    if args.repeat < 1:
-        ap.error("--repeat must be >= 1")
+    if args.repeat < 1 or args.cli_runs < 1:
+        ap.error("--repeat and --cli-runs must be >= 1")
     params = load_profile("paper")
-    print(f"simulating {args.minutes:g} min ({args.repeat} repeats) ...", file=sys.stderr)
-    sim, result, sim_info = bench_simulator(params, args)
-    print("estimating ...", file=sys.stderr)
-    est, est_info = bench_estimator(params, result, args)
-    text = markdown(args, sim, sim_info, est, est_info)
+    text = ""
+    if not args.memory_only:
+        print(f"simulating {args.minutes:g} min ({args.repeat} repeats) ...", file=sys.stderr)
+        sim, result, sim_info = bench_simulator(params, args)
+        print("estimating ...", file=sys.stderr)
+        est, est_info = bench_estimator(params, result, args)
+        del result
+        text = markdown(args, sim, sim_info, est, est_info)
+    print("memory (new processes) ...", file=sys.stderr)
+    mem_lines, peak = bench_memory(args)
+    text += "\n".join(mem_lines) + "\n"
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if peak > args.max_rss_mib:
+        print(f"FAIL: palletrone-replay simulate of {args.minutes:g} min peaked at {peak:.0f} MiB RSS (median of "
+              f"{args.cli_runs}), over the bound of {args.max_rss_mib:g} MiB", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -21,11 +21,18 @@ without ``aux_rate_hz``: ``imu``, ``actuators``, ``wrench_cmd``, ``wrench_cmd_ra
     report, DOB replay, the estimator comparison when ``ident.compare`` provides it, identification, logging), and
     the same with ``--no-compare`` (the DOB replay only).
 
-Targets: (a) columnar <= 5 s and per-row (scaled) / columnar >= 50x; (b) <= 30 s.
+(c) Memory: the peak resident size (``VmHWM``, the process's own: :mod:`benchmarks.rss`) of each run of (b) with the
+    comparison, and, with ``--baseline-tree PATH`` (another checkout, e.g. ``git worktree add /tmp/old HEAD``), of
+    the same command importing that tree's code, run alternately with ours (same flight, same machine).
+
+Targets: (a) columnar <= 5 s and per-row (scaled) / columnar >= 50x; (b) <= 30 s; (c) the review's peak RSS (median
+of the runs) <= ``--max-rss-mib`` (1024 MiB, issue 12's "1 GB" for the 10-minute flight). Exit status 1, with a
+``FAIL:`` line, when (c) is exceeded.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_review.py --markdown benchmarks/out/review.md
+    .venv/bin/python benchmarks/bench_review.py --baseline-tree /tmp/old      # memory and time beside older code
     .venv/bin/python benchmarks/bench_review.py --minutes 1 --repeat 3      # quicker
 """
 
@@ -35,7 +42,6 @@ import argparse
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -147,20 +153,23 @@ def review_logging(log: FlightLog, params: Params, out: Path) -> None:
 _DATA: list[Any] = []
 
 
-def end_to_end(path: Path, out: Path, *extra: str) -> float:
-    exe = Path(sys.executable).parent / "palletrone-review"
-    t0 = time.perf_counter()
-    res = subprocess.run([str(exe), str(path), "-o", str(out), "--no-progress", *extra], capture_output=True,
-                         check=False)
-    dt = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise SystemExit(f"palletrone-review failed: {res.stderr.decode()}")
-    if not extra:  # the run with the comparison
-        _LAST_SUMMARY[:] = [res.stdout.decode()]
-    return dt
+def end_to_end(path: Path, out: Path, *extra: str, tree: Path | None = None) -> float:
+    """Seconds of ``palletrone-review`` on ``path`` in a new process importing ``tree``'s code (ours by default);
+    the run (time, peak RSS) is kept in :data:`_RUNS` under the tree and the arguments."""
+    from benchmarks.rss import run_entry
+
+    run = run_entry("dashboards.cli:main", [str(path), "-o", str(out), "--no-progress", *extra],
+                    tree=tree or ROOT, prog="palletrone-review")
+    if run.returncode != 0:
+        raise SystemExit(f"palletrone-review ({tree or ROOT}) failed: {run.stderr}")
+    if not extra and tree is None:  # the run with the comparison
+        _LAST_SUMMARY[:] = [run.stdout]
+    _RUNS.setdefault((str(tree or ROOT), extra), []).append(run)
+    return run.seconds
 
 
 _LAST_SUMMARY: list[str] = []
+_RUNS: dict[tuple[str, tuple[str, ...]], list[Any]] = {}
 
 
 def _mark(ok: bool) -> str:
@@ -175,6 +184,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slice-seconds", type=float, default=2.0)
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out")
     ap.add_argument("--markdown", type=Path)
+    ap.add_argument("--baseline-tree", type=Path, metavar="PATH",
+                    help="also run (b) with the comparison importing this checkout's code, for memory and time")
+    ap.add_argument("--max-rss-mib", type=float, default=MAX_RSS_MIB,
+                    help=f"bound on the review's peak RSS (default {MAX_RSS_MIB:g} MiB)")
     args = ap.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
     params = load_profile("paper")
@@ -199,7 +212,12 @@ def main(argv: list[str] | None = None) -> int:
         t_col_head, _ = _median(lambda: columnar(head, params, d / "col_head.rrd"), args.repeat)
         t_row_head, row_times = _median(lambda: per_row(head, d / "rows_head.rrd"), args.repeat)
         t_row_scaled = t_row_head * n_samples / head_samples
-        t_e2e, e2e_times = _median(lambda: end_to_end(path, d / "e2e.rrd"), args.repeat)
+        e2e_times = []
+        for _ in range(args.repeat):  # ours and the baseline's alternately: the same machine conditions
+            e2e_times.append(end_to_end(path, d / "e2e.rrd"))
+            if args.baseline_tree is not None:
+                end_to_end(path, d / "e2e_base.rrd", tree=args.baseline_tree)
+        t_e2e = statistics.median(e2e_times)
         t_e2e_dob, e2e_dob_times = _median(lambda: end_to_end(path, d / "e2e_dob.rrd", "--no-compare"), args.repeat)
     ratio = t_row_scaled / t_col
     load_avg = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -233,12 +251,42 @@ def main(argv: list[str] | None = None) -> int:
     comparison = [ln for ln in (_LAST_SUMMARY[0] if _LAST_SUMMARY else "").splitlines() if ln.startswith("estimators")]
     if comparison:
         lines.append(f"End to end ran with: {comparison[0]}")
+    mem_lines, peak = memory_table(args, path)
+    lines += mem_lines
     text = "\n".join(lines) + "\n"
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if peak > args.max_rss_mib:
+        print(f"FAIL: palletrone-review on the {args.minutes:g}-minute flight peaked at {peak:.0f} MiB RSS (median "
+              f"of {args.repeat}), over the bound of {args.max_rss_mib:g} MiB", file=sys.stderr)
+        return 1
     return 0
+
+
+MAX_RSS_MIB = 1024.0  # issue 12: the 10-minute review <= 1 GB peak RSS
+
+
+def memory_table(args: argparse.Namespace, path: Path) -> tuple[list[str], float]:
+    """(c): peak RSS and time of the end-to-end runs with the comparison, ours and the baseline's; and our median
+    peak in MiB."""
+    rows = [("ours", ROOT)] + ([("baseline", args.baseline_tree)] if args.baseline_tree is not None else [])
+    out = ["", f"**(c) memory** of `palletrone-review` end to end (with the comparison), peak RSS (VmHWM of the "
+               f"process), median of {args.repeat} (target: <= {args.max_rss_mib:g} MiB)", "",
+           "| code | peak RSS | every run | time | every run |", "|---|---:|---|---:|---|"]
+    ours = float("nan")
+    for label, tree in rows:
+        runs = _RUNS.get((str(tree), ()), [])
+        if not runs:
+            continue
+        peak = statistics.median(r.peak_mib for r in runs)
+        ours = peak if label == "ours" else ours
+        mark = f" {_mark(peak <= args.max_rss_mib)}" if label == "ours" else ""
+        out.append(f"| {label} (`{tree}`) | {peak:.0f} MiB{mark} | {', '.join(f'{r.peak_mib:.0f}' for r in runs)} | "
+                   f"{statistics.median(r.seconds for r in runs):.1f} s | "
+                   f"{', '.join(f'{r.seconds:.1f}' for r in runs)} |")
+    return out, ours
 
 
 if __name__ == "__main__":

@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
 from palletrone_logs.errors import PalletroneError
+from palletrone_logs.memory import release_free_memory
 from palletrone_logs.quality import quality_report
 from replay.estimate import EstimateResult, estimate
 from replay.params import Params
@@ -154,33 +155,46 @@ def _compare_flight() -> Any:
 
 def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, compare: bool = True,
                        strict: bool = False) -> Estimators:
-    """The estimators to show: ``compare_flight``'s (when available and ``compare``), else the DOB replay alone."""
-    truth = truth_series(log)
-    dob = {"dob": dob_series(est)}
+    """The estimators to show: ``compare_flight``'s (when available and ``compare``), else the DOB replay alone.
+
+    Memory: the comparison's own outputs are released before its series are copied out, and the truth and the DOB
+    replay's series are taken only after it (each ~20 MB on a 10-minute flight, not held while it runs)."""
     fn = _compare_flight() if compare else None
     if fn is None:
         why = ("the comparison was not requested (--no-compare)" if not compare else
                "the estimator comparison is not available (ident.compare.compare_flight not found)")
-        return Estimators(dob, truth, None, "DOB replay only", [f"{why}: DOB replay only"])
+        return Estimators({"dob": dob_series(est)}, truth_series(log), None, "DOB replay only",
+                          [f"{why}: DOB replay only"])
+    import inspect
+
+    # prepare() has gated the log: the comparison need not run the quality checks again (when it takes the flag)
+    kwargs = {"quality_checked": True} if "quality_checked" in inspect.signature(fn).parameters else {}
     try:
-        result = fn(log, params)
-        series = series_from_frame(result.series)
-        report = dict(result.report)
+        result = fn(log, params, **kwargs)
+        frame, report = result.series, dict(result.report)
+        del result  # the estimators' own outputs (~0.2 GB on a 10-minute flight): only the series table is shown
+        release_free_memory()
+        series = series_from_frame(frame)
+        del frame
     except PalletroneError as err:
         if strict:
             raise
-        return Estimators(dob, truth, None, "DOB replay only",
+        return Estimators({"dob": dob_series(est)}, truth_series(log), None, "DOB replay only",
                           [f"estimator comparison failed ({err}): DOB replay only"])
-    first = {"dob": series.pop("dob")} if "dob" in series else dob  # the paper's DOB first
+    first = {"dob": series.pop("dob")} if "dob" in series else {"dob": dob_series(est)}  # the paper's DOB first
     series = {**first, **series}
-    return Estimators(series, truth, report, "ident.compare.compare_flight")
+    release_free_memory()
+    return Estimators(series, truth_series(log), report, "ident.compare.compare_flight")
 
 
 def compute_identification(log: FlightLog, params: Params) -> Identification:
     """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify_details``) and the recursive mass estimate."""
     from ident.cli import identify_details
 
-    report, sig, mass = identify_details(log, params)
+    report, sig, mass = identify_details(log, params, quality_checked=True)  # prepare() has gated the log
+    # a CoM withheld (None: its segment's mass is implausible) is shown as none, not as a number
+    report["com_offset_by_segment"] = [c if c and all(x is not None for x in c) else []
+                                       for c in report.get("com_offset_by_segment", [])]
     t0 = int(sig.t_ns[0]) if len(sig.t_ns) else 0
     bins_t = t0 + np.round(np.asarray(mass.bin_t_s) * 1e9).astype(np.int64)
     return Identification(report, np.asarray(sig.t_ns, dtype=np.int64), np.asarray(mass.rls, dtype=float), bins_t,
@@ -199,7 +213,12 @@ def _needs_estimate(log: FlightLog) -> str | None:
 def prepare(log: FlightLog, params: Params, *, compare: bool = True, identification: bool = True,
             strict: bool = False, progress: Any = None) -> ReviewData:
     """Compute everything the review shows. ``strict``: let errors of the analysis layers propagate (``--debug``)
-    instead of naming the part as missing. ``progress``: a tqdm-like object (``set_postfix_str``, ``update``)."""
+    instead of naming the part as missing. ``progress``: a tqdm-like object (``set_postfix_str``, ``update``).
+
+    A log that fails a unit/frame quality check (:func:`palletrone_logs.quality.frame_checks`: g units, FLU, deg/s,
+    a quaternion stored xyzw, an ENU pose, thrust in grams …) is not analysed — no estimators, no identification,
+    both named in :attr:`ReviewData.missing` with the failed checks, which are also quality warnings of the summary —
+    as ``palletrone-ident`` refuses it: their figures would be wrong. Its raw streams are still shown."""
     missing: list[str] = []
 
     def step(label: str) -> None:
@@ -214,9 +233,16 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     ests: Estimators | Future[Estimators] | None = None
     ident: Identification | None = None
     lacks = _needs_estimate(log)
+    q = quality_report(log, nominal_mass_kg=params.nominal.mass)  # first: its unit/frame checks gate the analyses
+    refused = ""
+    if q.frame_checks:
+        names = ", ".join(dict.fromkeys(c["name"] for c in q.frame_checks))
+        refused = f"refused: the log fails the quality check(s) {names} (see the warnings): its figures would be wrong"
     step("estimators")
     if lacks:
         missing.append(f"estimators (DOB replay, comparison): the log lacks {lacks}")
+    elif refused:
+        missing.append(f"estimators (DOB replay, comparison): {refused}")
     else:
         try:
             est = estimate(log, params)
@@ -224,20 +250,17 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
             if strict:
                 raise
             missing.append(f"estimators: {err}")
-        if est is not None:
-            # the comparison (its compiled UKF most of all) runs beside the quality report, the identification and
-            # the logging of the raw streams; the estimators are logged once it is done (ReviewData.estimators)
-            dob_est = est
-            ests = in_background(lambda: compute_estimators(log, params, dob_est, compare=compare, strict=strict))
+        release_free_memory()
     done()
     step("quality report")
-    q = quality_report(log)
     qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
     qwarn += [f"note: {n}" for n in q.notes]
     done()
     step("identification")
     if lacks:
         missing.append(f"identification (mass, inertia, FRF): the log lacks {lacks}")
+    elif refused and identification:
+        missing.append(f"identification (mass, inertia, FRF): {refused}")
     elif identification:
         try:
             ident = compute_identification(log, params)
@@ -245,7 +268,14 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
             if strict:
                 raise
             missing.append(f"identification failed: {type(err).__name__}: {err}")
+        release_free_memory()
     done()
+    if est is not None:
+        # the comparison (its compiled UKF most of all) runs beside the logging of the raw streams; the estimators
+        # are logged once it is done (ReviewData.estimators). It starts after the identification, not beside it:
+        # the two at once would hold both working sets (~0.4 and ~0.6 GB on a 10-minute 1 kHz flight)
+        dob_est = est
+        ests = in_background(lambda: compute_estimators(log, params, dob_est, compare=compare, strict=strict))
     if "human_wrench_truth" not in log:
         missing.append("truth beside the estimators: the log has no human_wrench_truth")
     if "pose" not in log or not log["pose"].has("qw"):

@@ -46,6 +46,7 @@ The 3D scene's time-varying parts are thinned to at most :data:`SCENE_RATE_HZ`; 
 from __future__ import annotations
 
 import io
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -55,6 +56,7 @@ import rerun as rr
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
+from palletrone_logs.memory import release_free_memory
 from palletrone_logs.model import Stream
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
@@ -119,18 +121,43 @@ def colors(n: int) -> list[tuple[int, int, int]]:
     return [PALETTE[i % len(PALETTE)] for i in range(n)]
 
 
+SEND_ROWS = 1 << 16
+"""Samples per ``send_columns`` call: a long series is sent in pieces of ~65 s at 1 kHz (one Rerun chunk each)."""
+FLUSH_BYTES = 16 << 20
+"""Data sent to a recording between two flushes, at most: the recording's sinks are flushed (the data written and
+released) whenever this much has been sent since the last flush. Without it the whole flight waits in Rerun's queue
+in front of the file writer: ~0.4 GB more at the peak of a 10-minute 1 kHz review."""
+FLUSH_TIMEOUT_S = 60.0  # as the review's final flush with a viewer: one that went away must not hang us
+_unflushed: weakref.WeakKeyDictionary[rr.RecordingStream, int] = weakref.WeakKeyDictionary()
+
+
+def sent(rec: rr.RecordingStream, nbytes: int) -> None:
+    """Count ``nbytes`` sent to ``rec``; flush it once :data:`FLUSH_BYTES` have been sent since the last flush."""
+    total = _unflushed.get(rec, 0) + nbytes
+    if total >= FLUSH_BYTES:
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+        release_free_memory()  # what the written data occupied, back to the system (the C heap keeps it otherwise)
+        total = 0
+    _unflushed[rec] = total
+
+
 def scalars(rec: rr.RecordingStream, clock: Clock, path: str, t_ns: IntArray, values: FloatArray,
             names: Sequence[str], cols: Sequence[tuple[int, int, int]] | None = None) -> int:
-    """Send ``values`` (N, k) (or (N,)) stamped ``t_ns`` (N,) ns as one Scalars column; names and colours static.
-    Returns the number of samples sent."""
+    """Send ``values`` (N, k) (or (N,)) stamped ``t_ns`` (N,) ns as a Scalars column (in pieces of
+    :data:`SEND_ROWS` samples, memory bounded by :func:`sent`); names and colours static. Returns the number of
+    samples sent."""
     v = np.asarray(values, dtype=np.float64)
     if v.ndim == 1:
         v = v[:, None]
     if len(t_ns) == 0:
         return 0
     rec.log(path, rr.SeriesLines(names=list(names), colors=list(cols or colors(v.shape[1]))), static=True)
-    rec.send_columns(path, indexes=clock.indexes(t_ns), columns=rr.Scalars.columns(scalars=v))
-    return len(t_ns)
+    t = np.asarray(t_ns)
+    for a in range(0, len(t), SEND_ROWS):
+        piece = v[a:a + SEND_ROWS]
+        rec.send_columns(path, indexes=clock.indexes(t[a:a + SEND_ROWS]), columns=rr.Scalars.columns(scalars=piece))
+        sent(rec, piece.shape[0] * (piece.shape[1] + 2) * 8)  # the values and both timelines
+    return len(t)
 
 
 def euler_deg(q_wxyz: FloatArray) -> FloatArray:
@@ -335,6 +362,8 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
             continue
         for p in log_stream(rec, clock, paths, s, data.params):
             counts[p] = len(s)
+    rec.flush(timeout_sec=FLUSH_TIMEOUT_S)  # the raw streams written and their memory returned before the
+    release_free_memory()  # estimators are waited for (the comparison may still be at its largest)
     if progress is not None:
         progress.update(1)
     tick("logging estimators")

@@ -79,18 +79,24 @@ def log_static_scene(rec: rr.RecordingStream, paths: Paths, params: Any) -> None
 
 
 def _rotor_commands(data: Any) -> tuple[IntArray, FloatArray, FloatArray, str] | None:
-    """Stamps (N,) ns, thrust (N, 4) N and servo angle (N, 4) rad: measured ``actuators``, else ``wrench_cmd``
-    through the inverse allocation (the same allocation the controller runs); ``None`` without either."""
+    """The samples the scene shows (:func:`thin`): stamps (M,) ns, thrust (M, 4) N and servo angle (M, 4) rad,
+    measured ``actuators`` (only those rows read), else ``wrench_cmd`` through the inverse allocation (the same
+    allocation the controller runs); ``None`` without either."""
     log = data.log
     if "actuators" in log and log["actuators"].has("thrust_1", "servo_1") and len(log["actuators"]):
         a = log["actuators"]
-        return (np.asarray(a.t_ns), a.columns(*(f"thrust_{i}" for i in range(1, 5))),
-                a.columns(*(f"servo_{i}" for i in range(1, 5))), "actuators")
+        t = np.asarray(a.t_ns)
+        k = thin(t)
+        rows = np.asarray(a.data)[k]
+        thrust = [a.channels.index(f"thrust_{i}") for i in range(1, 5)]
+        servo = [a.channels.index(f"servo_{i}") for i in range(1, 5)]
+        return t[k], rows[:, thrust], rows[:, servo], "actuators"
     if "wrench_cmd" in log and len(log["wrench_cmd"]):
         w = log["wrench_cmd"]
         res = Allocator.from_geometry(data.params.vehicle.rotors).inverse(w.columns("fx", "fy", "fz", "tx", "ty",
                                                                                      "tz"))
-        return np.asarray(w.t_ns), res.thrust, res.tilt, "wrench_cmd (inverse allocation)"
+        k = thin(np.asarray(w.t_ns))
+        return np.asarray(w.t_ns)[k], res.thrust[k], res.tilt[k], "wrench_cmd (inverse allocation)"
     return None
 
 
@@ -148,24 +154,23 @@ def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) ->
                 static=True)
     cmd = _rotor_commands(data)
     if cmd is not None:
-        t, thrust, servo, _src = cmd
-        k = thin(t)
+        t, thrust, servo, _src = cmd  # already thinned
         rot = params.vehicle.rotors
         angles = np.deg2rad(np.asarray(rot.arm_angles_deg, dtype=float))
-        sat = saturation(thrust[k], servo[k], rot)
-        idx = clock.indexes(t[k])
+        sat = saturation(thrust, servo, rot)
+        idx = clock.indexes(t)
         for i, a in enumerate(angles):
             path = f"{v}/rotor_{i + 1}"
-            trans = np.tile(rot.r_arm * np.array([np.cos(a), np.sin(a), 0.0]), (len(k), 1))
+            trans = np.tile(rot.r_arm * np.array([np.cos(a), np.sin(a), 0.0]), (len(t), 1))
             rec.send_columns(path, indexes=idx, columns=rr.Transform3D.columns(
-                translation=trans, quaternion=tilt_quaternions(float(a), servo[k, i])))
-            vec = np.zeros((len(k), 3))
-            vec[:, 2] = -THRUST_SCALE * np.nan_to_num(thrust[k, i])  # along the rotor's -z: d_i
+                translation=trans, quaternion=tilt_quaternions(float(a), servo[:, i])))
+            vec = np.zeros((len(t), 3))
+            vec[:, 2] = -THRUST_SCALE * np.nan_to_num(thrust[:, i])  # along the rotor's -z: d_i
             bad = sat[:, i] | sat[:, 4 + i]
             col = np.where(bad[:, None], np.array([[231, 76, 60, 255]]), np.array([[243, 156, 18, 255]]))
             rec.send_columns(f"{path}/thrust", indexes=idx,
                              columns=rr.Arrows3D.columns(vectors=vec, colors=col.astype(np.uint8)))
-            counts[path] = counts[f"{path}/thrust"] = len(k)
+            counts[path] = counts[f"{path}/thrust"] = len(t)
     handle = np.asarray(params.vehicle.handle, dtype=float)
     forces: list[tuple[str, IntArray, FloatArray, tuple[int, int, int]]] = []
     if data.estimators is not None and data.estimators.truth is not None:

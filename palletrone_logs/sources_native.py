@@ -28,7 +28,7 @@ from .sources import (
     TopicData,
     TopicInfo,
     _feed_slices,
-    _finish,
+    _finish_all,
     _typestore_from_defs,
     check_claim,
     inflate,
@@ -237,7 +237,7 @@ class Ros1BagSource(RawSource):
             raise
         except Exception as err:  # rosbags SerdeError and friends from the per-message path
             raise CorruptLogError(self.path, f"a message does not decode ({type(err).__name__}: {err})") from err
-        return {t: _finish(self.path, t, decs[t], times[t]) for t in wanted}
+        return _finish_all(self.path, decs, times)
 
 
 class Sqlite3Source(RawSource):
@@ -335,7 +335,7 @@ class Sqlite3Source(RawSource):
             raise
         except Exception as err:
             raise CorruptLogError(self.path, f"a message does not decode ({type(err).__name__}: {err})") from err
-        return {t: _finish(self.path, t, decs[t], times[t]) for t in wanted}
+        return _finish_all(self.path, decs, times)
 
 
 def sqlite_uncompressed(path: Path) -> Path | None:

@@ -73,13 +73,25 @@ def hold(src_t: NDArray[np.int64], values: FloatArray, t: NDArray[np.int64]) -> 
     return np.asarray(values, dtype=float)[idx]
 
 
+def _shift_down(a: FloatArray, first: FloatArray) -> FloatArray:
+    """``a`` (N, k) with every row moved one down and ``first`` (k,) in row 0, in place and in pieces (numpy
+    would copy a whole overlapping source first); returns ``a``."""
+    for end in range(len(a), 1, -BLOCK_ROWS):  # from the end: each piece's source is read before it is overwritten
+        start = max(1, end - BLOCK_ROWS)
+        a[start:end] = a[start - 1 : end - 1]
+    if len(a):
+        a[0] = first
+    return a
+
+
 def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[FloatArray, str]:
     """The wrench (N, 6) N, N·m body FRD that acted at each stamp of ``t``, and which stream it came from."""
     alloc = Allocator.from_geometry(params.vehicle.rotors)
     if "wrench_cmd" in log:
         wc = log["wrench_cmd"]
         applied = alloc.applied_wrench(wc.columns("fx", "fy", "fz", "tx", "ty", "tz"))  # inverse, then forward
-        prev = np.vstack([nominal_applied_wrench(params)[None, :], applied[:-1]])  # the DOB sees sample k-1
+        # the DOB sees sample k-1 (the first: nominal); shifted in place, the same (column-major) array as before
+        prev = _shift_down(applied, nominal_applied_wrench(params))
         return hold(np.asarray(wc.t_ns), prev, t), "wrench_cmd"
     if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
         act = log["actuators"]

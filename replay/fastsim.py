@@ -732,10 +732,17 @@ class _Signals(Mapping[str, FloatArray]):
 
     def __getitem__(self, name: str) -> FloatArray:
         if name not in self._values:
-            if name not in self._derive:
-                raise KeyError(name)
-            self._values[name] = self._derive[name](self)
+            self._values[name] = self.peek(name)
         return self._values[name]
+
+    def peek(self, name: str) -> FloatArray:
+        """The signal ``name`` as ``[name]`` gives it, assembled afresh (and not kept) when it is not kept yet; the
+        signals its derivation reads are kept as usual (``SimResult.signal``)."""
+        if name in self._values:
+            return self._values[name]
+        if name not in self._derive:
+            raise KeyError(name)
+        return self._derive[name](self)
 
     def __iter__(self) -> Iterator[str]:
         return (name for name, _ in SIGNALS)

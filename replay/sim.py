@@ -154,6 +154,14 @@ class SimResult:
     signals: Mapping[str, FloatArray]
     plant: Plant
 
+    def signal(self, name: str) -> FloatArray:
+        """``signals[name]`` for a caller that reads it once: a signal the numba engine assembles on first access is
+        returned without being kept in the result (the same numbers), so a whole flight log built from the result
+        does not hold ~150 MB of such signals twice on a 10-minute run."""
+        peek = getattr(self.signals, "peek", None)
+        out: FloatArray = peek(name) if peek is not None else self.signals[name]
+        return out
+
 
 def input_array(signal: HumanInput, n: int, dt: float, width: int, name: str = "input") -> FloatArray:
     """``signal`` (``None``, a function ``t -> (width,)`` evaluated at ``t = k dt``, or an array with at least ``n``

@@ -70,7 +70,7 @@ def to_flight_log(result: SimResult, params: Params, *, name: str = "", t0_ns: i
     ``aux_rate_hz``: keep ``imu`` and ``wrench_cmd`` (what a replay needs) at the control rate and every other stream
     at this lower rate (every k-th control sample), for small files; ``None`` keeps everything at full rate.
     """
-    s = result.signals
+    sig = result.signal  # each signal read once: one the numba engine assembles is not kept in the result
     n = result.t.shape[0]
     rate = params.loop.rate_hz
     dt_ns = round(1e9 * params.loop.dt)
@@ -80,25 +80,39 @@ def to_flight_log(result: SimResult, params: Params, *, name: str = "", t0_ns: i
     def every(hz: float) -> NDArray[np.int64]:
         return np.arange(0, n, max(1, round(rate / hz)), dtype=np.int64)
 
-    aux = every(aux_rate_hz) if aux_rate_hz else np.arange(n, dtype=np.int64)
+    # the rows of the full-rate streams: a slice (views, and one stamp array shared by the streams) or indices
+    aux: slice | NDArray[np.int64] = every(aux_rate_hz) if aux_rate_hz else slice(None)
+    t_aux = t[aux]
     pk = every(min(params.sensors.pose_rate_hz, aux_rate_hz or np.inf))
     mk = every(min(100.0, aux_rate_hz or np.inf))
     handle = np.asarray(params.vehicle.handle, dtype=float)
-    h = s["human"]
-    torque_com = h[:, 3:] + np.cross(handle - s["com"], h[:, :3])  # Eq. (2): E_t = H_t + (p_h - p_c) x H_f
+
+    def side_by_side(rows: slice | NDArray[np.int64], *parts: FloatArray) -> FloatArray:
+        """``parts`` (n, k_i) at ``rows`` (``aux``), side by side in one new array: no whole-flight temporaries."""
+        out = np.empty((len(t[rows]), sum(p.shape[1] for p in parts)))
+        j = 0
+        for p in parts:
+            out[:, j:j + p.shape[1]] = p[rows]
+            j += p.shape[1]
+        return out
+
+    h = sig("human")
+    torque_com = h[:, 3:] + np.cross(handle - sig("com"), h[:, :3])  # Eq. (2): E_t = H_t + (p_h - p_c) x H_f
+    truth = side_by_side(aux, h[:, :3], torque_com)
+    del h, torque_com
     streams = [
-        _stream("imu", t, np.hstack([s["f_imu"], s["gyro"]]), src),
-        _stream("pose", t[pk], np.hstack([s["meas_position"][pk], _quat_from_euler(s["meas_euler"][pk])]), src),
-        _stream("velocity", t[pk], s["meas_velocity"][pk], src),
-        Stream("actuators", t[aux], np.hstack([s["thrust"], s["tilt"], s["tilt_cmd"]])[aux],
+        _stream("imu", t, side_by_side(slice(None), sig("f_imu"), sig("gyro")), src),
+        _stream("pose", t[pk], np.hstack([sig("meas_position")[pk], _quat_from_euler(sig("meas_euler")[pk])]), src),
+        _stream("velocity", t[pk], sig("meas_velocity")[pk], src),
+        Stream("actuators", t_aux, side_by_side(aux, sig("thrust"), sig("tilt"), sig("tilt_cmd")),
                STREAMS["actuators"].channels[:12], Provenance(src, "simulation", "header")),
-        _stream("wrench_cmd", t, s["wrench_cmd"], src),
-        _stream("wrench_cmd_raw", t[aux], np.hstack([s["y_translational"][:, 6:9], s["y_rotational"][:, 3:6]])[aux],
-                src),
-        _stream("onboard_estimate", t[aux], np.hstack([s["e_f_hat"], s["e_t_hat"], s["w_hat"]])[aux], src),
-        _stream("reference", t[aux], s["reference"][aux, :4], src),
-        _stream("human_wrench_truth", t[aux], np.hstack([h[:, :3], torque_com])[aux], src),
-        _stream("mass_truth", t[mk], s["mass"][mk], src),
+        _stream("wrench_cmd", t, sig("wrench_cmd"), src),
+        _stream("wrench_cmd_raw", t_aux, side_by_side(aux, sig("y_translational")[:, 6:9],
+                                                      sig("y_rotational")[:, 3:6]), src),
+        _stream("onboard_estimate", t_aux, side_by_side(aux, sig("e_f_hat"), sig("e_t_hat"), sig("w_hat")), src),
+        _stream("reference", t_aux, side_by_side(aux, sig("reference")[:, :4]), src),
+        _stream("human_wrench_truth", t_aux, truth, src),
+        _stream("mass_truth", t[mk], sig("mass")[mk], src),
         _stream("battery", t[every(10.0)], (24.6 - 0.004 * result.t[every(10.0)])[:, None], src),
     ]
     return FlightLog(streams, LogMetadata(src, "simulation", f"sim:{params.profile}", notes))

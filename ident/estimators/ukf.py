@@ -460,6 +460,7 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
     t0 = time.perf_counter()
     su = setup(inp, augmented)
     X = run_numba(su) if engine == "numba" else run_filterpy(su)
+    del su  # its input copies (~60 MB on a 10-minute 1 kHz flight) before the states become wrenches
     seconds = time.perf_counter() - t0
     return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine)
 
@@ -469,8 +470,10 @@ def from_states(inp: FlightInputs, X: FloatArray, augmented: bool, seconds: floa
     """Turn UKF states (N, n) into the estimator output."""
     from replay.rotations import matrix_from_euler
 
-    R = matrix_from_euler(X[:, 6:9])
-    F_b = np.einsum("nji,nj->ni", R, X[:, 12:15])  # Rᵀ F_e, body FRD
+    F_b = np.empty((len(X), 3))
+    for a in range(0, len(X), 8192):  # in pieces: no (N, 3, 3) rotation of the whole flight (~43 MB for 10 min)
+        R = matrix_from_euler(X[a : a + 8192, 6:9])
+        F_b[a : a + 8192] = np.einsum("nji,nj->ni", R, X[a : a + 8192, 12:15])  # Rᵀ F_e, body FRD
     tau = X[:, 15:18]
     extra: dict[str, FloatArray] = {}
     if augmented:
