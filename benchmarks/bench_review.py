@@ -25,9 +25,9 @@ without ``aux_rate_hz``: ``imu``, ``actuators``, ``wrench_cmd``, ``wrench_cmd_ra
     comparison, and, with ``--baseline-tree PATH`` (another checkout, e.g. ``git worktree add /tmp/old HEAD``), of
     the same command importing that tree's code, run alternately with ours (same flight, same machine).
 
-Targets: (a) columnar <= 5 s and per-row (scaled) / columnar >= 50x; (b) <= 30 s; (c) the review's peak RSS (median
-of the runs) <= ``--max-rss-mib`` (1024 MiB, issue 12's "1 GB" for the 10-minute flight). Exit status 1, with a
-``FAIL:`` line, when (c) is exceeded.
+Targets: (a) columnar <= 5 s and per-row (scaled) / columnar >= 50x; (b) <= 15 s (issue 13; a ``FAIL:`` line when
+exceeded); (c) the review's peak RSS (median of the runs) <= ``--max-rss-mib`` (1024 MiB, issue 12's "1 GB" for the
+10-minute flight). Exit status 1, with a ``FAIL:`` line, when (c) is exceeded.
 
 Usage::
 
@@ -239,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         f"| (a) per-row scaled to the flight | {n_samples:,} | {t_row_scaled:.1f} s (scaled) | | |",
         f"| (a) `send_columns` on the same {args.slice_seconds:g} s | {head_samples:,} | {t_col_head:.3f} s | | |",
         f"| (a) per-row (scaled) / columnar | | **{ratio:.0f}x** | | >= 50x {_mark(ratio >= 50)} |",
-        f"| (b) `palletrone-review` end to end | {n_samples:,} | {t_e2e:.1f} s | | <= 30 s {_mark(t_e2e <= 30.0)} |",
+        f"| (b) `palletrone-review` end to end | {n_samples:,} | {t_e2e:.1f} s | | <= {MAX_E2E_S:g} s "
+        f"{_mark(t_e2e <= MAX_E2E_S)} |",
         f"| (b) the same with `--no-compare` (DOB only) | {n_samples:,} | {t_e2e_dob:.1f} s | | |",
         "",
         f"Every repeat: columnar {', '.join(f'{x:.2f}' for x in col_times)} s; review logging "
@@ -258,6 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if t_e2e > MAX_E2E_S:
+        print(f"FAIL: palletrone-review on the {args.minutes:g}-minute flight took {t_e2e:.1f} s end to end (median "
+              f"of {args.repeat}), over the target of {MAX_E2E_S:g} s", file=sys.stderr)
     if peak > args.max_rss_mib:
         print(f"FAIL: palletrone-review on the {args.minutes:g}-minute flight peaked at {peak:.0f} MiB RSS (median "
               f"of {args.repeat}), over the bound of {args.max_rss_mib:g} MiB", file=sys.stderr)
@@ -266,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 MAX_RSS_MIB = 1024.0  # issue 12: the 10-minute review <= 1 GB peak RSS
+MAX_E2E_S = 15.0  # issue 13: the 10-minute review end to end <= 15 s
 
 
 def memory_table(args: argparse.Namespace, path: Path) -> tuple[list[str], float]:

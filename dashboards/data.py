@@ -27,7 +27,8 @@ from palletrone_logs import FlightLog
 from palletrone_logs.errors import PalletroneError
 from palletrone_logs.memory import release_free_memory
 from palletrone_logs.quality import quality_report
-from replay.estimate import EstimateResult, estimate
+from replay.estimate import EstimateResult
+from replay.flight import FlightAnalysis
 from replay.params import Params
 
 FloatArray = NDArray[np.float64]
@@ -86,6 +87,8 @@ class ReviewData:
     ident: Identification | None
     quality_warnings: list[str]
     missing: list[str]  # one line per part that cannot be shown, naming the stream(s) it needs
+    events: dict[str, Any] | None = None  # the flight's one event timeline (ident.events), as ident/compare report it
+    t0_ns: int = 0  # the first IMU sample: the events' times are s from it
 
     @property
     def estimators(self) -> Estimators | None:
@@ -153,12 +156,15 @@ def _compare_flight() -> Any:
     return getattr(module, "compare_flight", None)
 
 
-def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, compare: bool = True,
-                       strict: bool = False) -> Estimators:
+def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, est: EstimateResult, *,
+                       compare: bool = True, strict: bool = False) -> Estimators:
     """The estimators to show: ``compare_flight``'s (when available and ``compare``), else the DOB replay alone.
+    ``log``: the flight's analysis (its one replay is the DOB's series), or a loaded flight.
 
-    Memory: the comparison's own outputs are released before its series are copied out, and the truth and the DOB
-    replay's series are taken only after it (each ~20 MB on a 10-minute flight, not held while it runs)."""
+    Memory: the comparison keeps only each estimator's human wrench (``keep_outputs=False``), which is shown as it
+    is (no copy), and the truth's series is taken only after it (~20 MB on a 10-minute flight)."""
+    flight = FlightAnalysis.of(log, params)
+    log = flight.raw
     fn = _compare_flight() if compare else None
     if fn is None:
         why = ("the comparison was not requested (--no-compare)" if not compare else
@@ -167,15 +173,22 @@ def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, c
                           [f"{why}: DOB replay only"])
     import inspect
 
-    # prepare() has gated the log: the comparison need not run the quality checks again (when it takes the flag)
-    kwargs = {"quality_checked": True} if "quality_checked" in inspect.signature(fn).parameters else {}
+    # prepare() has gated the log: the comparison need not run the quality checks again (when it takes the flag),
+    # and only the estimators' human wrenches are shown
+    accepted = inspect.signature(fn).parameters
+    kwargs = {k: v for k, v in (("quality_checked", True), ("keep_outputs", False)) if k in accepted}
     try:
-        result = fn(log, params, **kwargs)
-        frame, report = result.series, dict(result.report)
-        del result  # the estimators' own outputs (~0.2 GB on a 10-minute flight): only the series table is shown
-        release_free_memory()
-        series = series_from_frame(frame)
-        del frame
+        result = fn(flight, None, **kwargs)
+        report = dict(result.report)
+        outputs = getattr(result, "outputs", None) or {}
+        if outputs:  # the estimators' human wrenches themselves (N, 4): no copy of the series table
+            series = {name: EstimatorSeries(np.asarray(o.t_ns), np.asarray(o.human)) for name, o in outputs.items()}
+            del result, outputs
+        else:  # a comparison that gives only its table
+            frame = result.series
+            del result
+            series = series_from_frame(frame)
+            del frame
     except PalletroneError as err:
         if strict:
             raise
@@ -187,11 +200,13 @@ def compute_estimators(log: FlightLog, params: Params, est: EstimateResult, *, c
     return Estimators(series, truth_series(log), report, "ident.compare.compare_flight")
 
 
-def compute_identification(log: FlightLog, params: Params) -> Identification:
-    """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify_details``) and the recursive mass estimate."""
-    from ident.cli import identify_details
+def compute_identification(log: FlightLog | FlightAnalysis, params: Params | None) -> Identification:
+    """Mass segments, methods, CoM, inertia, FRF (``ident.cli.identify_details``) and the recursive mass estimate.
+    ``log``: the flight's analysis (shared with the estimators), or a loaded flight."""
+    from ident.report import identify_details
 
-    report, sig, mass = identify_details(log, params, quality_checked=True)  # prepare() has gated the log
+    report, sig, mass = identify_details(FlightAnalysis.of(log, params), None,
+                                         quality_checked=True)  # prepare() has gated the log
     # a CoM withheld (None: its segment's mass is implausible) is shown as none, not as a number
     report["com_offset_by_segment"] = [c if c and all(x is not None for x in c) else []
                                        for c in report.get("com_offset_by_segment", [])]
@@ -232,6 +247,7 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     est: EstimateResult | None = None
     ests: Estimators | Future[Estimators] | None = None
     ident: Identification | None = None
+    flight = FlightAnalysis(log, params)  # the flight analysed once: one cleaning, one replay, shared by every part
     lacks = _needs_estimate(log)
     q = quality_report(log, nominal_mass_kg=params.nominal.mass)  # first: its unit/frame checks gate the analyses
     refused = ""
@@ -245,7 +261,7 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
         missing.append(f"estimators (DOB replay, comparison): {refused}")
     else:
         try:
-            est = estimate(log, params)
+            est = flight.replay
         except PalletroneError as err:
             if strict:
                 raise
@@ -263,19 +279,31 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
         missing.append(f"identification (mass, inertia, FRF): {refused}")
     elif identification:
         try:
-            ident = compute_identification(log, params)
+            ident = compute_identification(flight, None)
         except Exception as err:  # a failure of one analysis must not lose the rest of the review
             if strict:
                 raise
             missing.append(f"identification failed: {type(err).__name__}: {err}")
         release_free_memory()
     done()
+    events: dict[str, Any] | None = None
+    if est is not None and ident is not None:  # the same timeline as palletrone-ident's and compare's
+        events = ident.report.get("events")
+    elif est is not None and not refused:
+        try:
+            from ident.events import flight_events
+
+            events = flight_events(flight).to_json()
+        except Exception as err:  # one part of the review lost, not the rest
+            if strict:
+                raise
+            missing.append(f"event timeline failed: {type(err).__name__}: {err}")
     if est is not None:
         # the comparison (its compiled UKF most of all) runs beside the logging of the raw streams; the estimators
         # are logged once it is done (ReviewData.estimators). It starts after the identification, not beside it:
         # the two at once would hold both working sets (~0.4 and ~0.6 GB on a 10-minute 1 kHz flight)
         dob_est = est
-        ests = in_background(lambda: compute_estimators(log, params, dob_est, compare=compare, strict=strict))
+        ests = in_background(lambda: compute_estimators(flight, None, dob_est, compare=compare, strict=strict))
     if "human_wrench_truth" not in log:
         missing.append("truth beside the estimators: the log has no human_wrench_truth")
     if "pose" not in log or not log["pose"].has("qw"):
@@ -285,7 +313,8 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     if "reference" not in log:
         missing.append("reference trajectory: the log has no reference" +
                        ("; the replayed admittance reference is shown instead" if est is not None else ""))
-    return ReviewData(log, params, est, ests, ident, qwarn, missing)
+    t0 = int(est.table["t_ns"].iloc[0]) if est is not None and len(est.table) else 0
+    return ReviewData(log, params, est, ests, ident, qwarn, missing, events, t0)
 
 
 def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:

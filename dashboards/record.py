@@ -29,6 +29,8 @@ Entity tree (``ROOT`` is ``/`` or, from the Rerun importer, ``/<--entity-path-pr
     ident/mass/per_sample                Scalars: 50 ms means of the per-sample mass, kg
     ident/inertia                        TextDocument: diag(J) per segment with its identifiability
     ident/frf                            EncodedImage: Bode plot, empirical H1 beside A_h (Eq. 10) and Ā_h (Eq. 11)
+    events/log                           TextLog: cargo events and disturbances at their start (ident.events)
+    events/contacts  events/disturbances Scalars: 1 over each span, 0 elsewhere (the same timeline as ident/compare)
     world                                ViewCoordinates NED (static)
       world/axes                           Arrows3D: N, E, D unit axes (static)
       world/trajectory/actual              LineStrips3D: the pose's path (static)
@@ -279,6 +281,45 @@ def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data
     return counts
 
 
+def log_events(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
+    """``events/log`` (TextLog: one line per cargo event and disturbance, at its start) and ``events/<kind>``
+    (Scalars 0/1 steps: ``contacts``, ``disturbances``, ``cargo_events``): the flight's one event timeline, the
+    same as ``palletrone-ident``'s and ``compare``'s."""
+    counts: dict[str, int] = {}
+    ev = data.events
+    if not ev:
+        return counts
+    t0 = data.t0_ns
+
+    def ns(t_s: float) -> int:
+        return t0 + round(float(t_s) * 1e9)
+
+    lines: list[tuple[int, str, str]] = []
+    for e in ev.get("cargo_events", []):
+        lines.append((ns(e["t_s"]), f"cargo {e['kind']}: {e['mass_before_kg']:.3f} → {e['mass_after_kg']:.3f} kg",
+                      "INFO"))
+    for d in ev.get("disturbances", []):
+        lines.append((ns(d["t_start_s"]), f"disturbance {d['t_start_s']:.2f}-{d['t_end_s']:.2f} s, "
+                      f"{d['peak_force_N']:.1f} N: {d['reason']}", "WARN"))
+    if lines:
+        lines.sort()
+        path = paths("events", "log")
+        rec.send_columns(path, indexes=clock.indexes(np.array([t for t, _, _ in lines], dtype=np.int64)),
+                         columns=rr.TextLog.columns(text=[x for _, x, _ in lines], level=[lv for _, _, lv in lines]))
+        counts[path] = len(lines)
+    for kind, key_start, key_end in (("contacts", "t_start_s", "t_end_s"), ("disturbances", "t_start_s", "t_end_s")):
+        spans = ev.get(kind, [])
+        if not spans:
+            continue
+        t, v = [], []
+        for sp in spans:  # 0 before, 1 over the span, 0 after
+            t += [ns(sp[key_start]), ns(sp[key_start]), ns(sp[key_end]), ns(sp[key_end])]
+            v += [0.0, 1.0, 1.0, 0.0]
+        path = paths("events", kind)
+        counts[path] = scalars(rec, clock, path, np.asarray(t, dtype=np.int64), np.asarray(v), [kind])
+    return counts
+
+
 def inertia_markdown(rep: dict[str, Any]) -> str:
     lines = ["## Inertia diag(J), kg·m²", "", "| segment | J_xx | J_yy | J_zz | torque from |", "|---|---|---|---|---|"]
     for i, inr in enumerate(rep.get("inertia_by_segment", [])):
@@ -366,10 +407,11 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
     release_free_memory()  # estimators are waited for (the comparison may still be at its largest)
     if progress is not None:
         progress.update(1)
+    tick("logging identification")  # before the estimators: it needs no comparison, which may still be running
+    counts.update(log_identification(rec, clock, paths, data))
+    counts.update(log_events(rec, clock, paths, data))
     tick("logging estimators")
     counts.update(log_estimators(rec, clock, paths, data))
-    tick("logging identification")
-    counts.update(log_identification(rec, clock, paths, data))
     if progress is not None:
         progress.update(1)
     tick("logging 3D scene")

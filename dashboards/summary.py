@@ -81,6 +81,22 @@ def mass_lines(data: ReviewData) -> list[str]:
     return lines
 
 
+def event_lines(data: ReviewData) -> list[str]:
+    """The event timeline (ident.events): cargo events and disturbances, as palletrone-ident and compare list them."""
+    ev = data.events
+    if not ev:
+        return []
+    lines = [f"events: {len(ev.get('contacts', []))} contact(s), {len(ev.get('cargo_events', []))} cargo event(s), "
+             f"{len(ev.get('disturbances', []))} disturbance(s)"]
+    for e in ev.get("cargo_events", []):
+        lines.append(f"  cargo {e['kind']} at {e['t_s']:.2f} s: {_f(e['mass_before_kg'])} → "
+                     f"{_f(e['mass_after_kg'])} kg")
+    for d in ev.get("disturbances", []):
+        lines.append(f"  disturbance {d['t_start_s']:.2f}-{d['t_end_s']:.2f} s: {_f(d['peak_force_N'], '.1f')} N "
+                     f"({d['reason']})")
+    return lines
+
+
 def summary_lines(data: ReviewData) -> list[str]:
     log = data.log
     md = log.metadata
@@ -97,6 +113,7 @@ def summary_lines(data: ReviewData) -> list[str]:
     if absent:
         lines.append(f"  not in the log: {', '.join(absent)}")
     lines += mass_lines(data)
+    lines += event_lines(data)
     lines += estimator_table(data)
     warns = list(data.quality_warnings)
     if data.ident is not None:

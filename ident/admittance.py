@@ -27,10 +27,15 @@ Method, per channel (body x, y, z and yaw), in the time domain so that a few pus
 A channel the operator did not push on (peak force below ``min_force``) or whose regressors are degenerate (condition
 number above ``max_cond``) or that a mass and a damper do not describe (``r2 < min_r2``) is reported as not
 identifiable, never as a number.
+
+:func:`identify_admittance` gives the typed :class:`RenderedAdmittance` (one :class:`AdmittanceChannel` per channel);
+its :meth:`~RenderedAdmittance.to_json` is the ``rendered_admittance`` object of ``palletrone-ident --json``, which
+:func:`rendered_admittance` returns.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -40,11 +45,71 @@ from scipy import signal
 from palletrone_logs import FlightLog
 from palletrone_logs.frames import quat_to_yaw
 from replay.analysis import horizontal_loop
-from replay.estimate import estimate, hold
+from replay.estimate import hold
+from replay.flight import FlightAnalysis
 from replay.params import AdmittanceAxis, Params
 
 FloatArray = NDArray[np.float64]
 CHANNELS = ("x", "y", "z", "yaw")
+
+
+@dataclass(frozen=True)
+class AdmittanceChannel:
+    """One channel's rendered admittance (units: kg and N·s/m; kg·m² and N·m·s/rad for yaw). ``identifiable``:
+    ``M``, ``M_std``, ``D``, ``D_std``, ``r2``, ``condition_number``, the ratios to the designed ``designed_M``,
+    ``designed_D`` (Eq. 5-6), the ``seconds`` fitted and, for x and y, the Eq. (10) model's ``model_M``, ``model_D``;
+    otherwise ``reason`` says why, and no figure is a number (``r2`` is kept when it is the reason). ``designed_M``,
+    ``designed_D`` are ``None`` when the flight could not be fitted at all (no pose, too short)."""
+
+    identifiable: bool
+    reason: str | None = None
+    designed_M: float | None = None
+    designed_D: float | None = None
+    M: float | None = None
+    M_std: float | None = None
+    D: float | None = None
+    D_std: float | None = None
+    r2: float | None = None
+    condition_number: float | None = None
+    M_ratio: float | None = None
+    D_ratio: float | None = None
+    seconds: float | None = None
+    model_M: float | None = None
+    model_D: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The channel's object in ``rendered_admittance.channels``: the figures it has (none that is ``None``)."""
+        out: dict[str, Any] = {}
+        if self.designed_M is not None:
+            out.update(designed_M=self.designed_M, designed_D=self.designed_D)
+        out["identifiable"] = self.identifiable
+        for key in ("M", "M_std", "D", "D_std", "r2", "condition_number", "M_ratio", "D_ratio", "seconds",
+                    "model_M", "model_D"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value
+        if self.reason is not None:
+            out["reason"] = self.reason
+        return out
+
+
+@dataclass(frozen=True)
+class RenderedAdmittance:
+    """The rendered admittance of a flight: ``channels`` x, y, z, yaw; ``input``: the force's source (``None``: no
+    fit); ``lowpass_hz``: the smoother's cut-off; ``note``: why nothing could be fitted, if so."""
+
+    input: str | None
+    lowpass_hz: float
+    channels: dict[str, AdmittanceChannel] = field(default_factory=dict)
+    note: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``rendered_admittance`` object of ``palletrone-ident --json``."""
+        out: dict[str, Any] = {"input": self.input, "lowpass_hz": self.lowpass_hz,
+                               "channels": {ch: e.to_json() for ch, e in self.channels.items()}}
+        if self.note is not None:
+            out["note"] = self.note
+        return out
 
 
 def _designed(params: Params, channel: str) -> AdmittanceAxis:
@@ -66,15 +131,15 @@ def _box_average(t_ns: NDArray[np.int64], x: FloatArray, grid_ns: NDArray[np.int
     return out
 
 
-def _inputs(log: FlightLog, params: Params, grid: NDArray[np.int64]) -> tuple[FloatArray, str]:
+def _inputs(flight: FlightAnalysis, grid: NDArray[np.int64]) -> tuple[FloatArray, str]:
     """Human force (fx, fy, fz) and yaw torque about the CoM (M, 4) N, N·m body FRD on ``grid``, and their source."""
+    log = flight.log
     if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx", "fy", "fz", "tz"):
         h = log["human_wrench_truth"]
         # its torque is about the CoM (Eq. 2, E_t = H_t + (p_h - p_c) x H_f): what yaw feels, and what e_t,z measures
         return _box_average(np.asarray(h.t_ns), h.columns("fx", "fy", "fz", "tz"), grid), "human_wrench_truth"
-    tab = estimate(log, params, compare=False).table
-    cols = tab[["human_fx", "human_fy", "human_fz", "human_tz"]].to_numpy()
-    return _box_average(tab["t_ns"].to_numpy(), cols, grid), "estimate (Eq. 8)"
+    cols = flight.replay.columns("human_fx", "human_fy", "human_fz", "human_tz")  # the flight's one replay
+    return _box_average(flight.t_ns, cols, grid), "estimate (Eq. 8)"
 
 
 def _outputs(log: FlightLog, grid: NDArray[np.int64]) -> FloatArray:
@@ -110,35 +175,41 @@ def _ls(a: FloatArray, v: FloatArray, f: FloatArray, n_eff: float) -> tuple[floa
     return float(theta[0]), float(np.sqrt(cov[0, 0])), float(theta[1]), float(np.sqrt(cov[1, 1])), r2, cond
 
 
-def rendered_admittance(log: FlightLog, params: Params, mass_kg: float | None = None, *, rate_hz: float = 100.0,
-                        lowpass_hz: float = 2.0, active_frac: float = 0.1, min_force: tuple[float, float] = (2.0, 0.5),
-                        max_cond: float = 30.0, min_r2: float = 0.5) -> dict[str, Any]:
-    """The ``rendered_admittance`` object of ``palletrone-ident --json``.
+def rendered_admittance(log: FlightLog | FlightAnalysis, params: Params | None, mass_kg: float | None = None, *,
+                        rate_hz: float = 100.0, lowpass_hz: float = 2.0, active_frac: float = 0.1,
+                        min_force: tuple[float, float] = (2.0, 0.5), max_cond: float = 30.0,
+                        min_r2: float = 0.5) -> dict[str, Any]:
+    """The ``rendered_admittance`` object of ``palletrone-ident --json``: :func:`identify_admittance`'s JSON."""
+    return identify_admittance(log, params, mass_kg, rate_hz=rate_hz, lowpass_hz=lowpass_hz, active_frac=active_frac,
+                               min_force=min_force, max_cond=max_cond, min_r2=min_r2).to_json()
 
-    ``mass_kg``: the identified mass for the model's prediction (default the nominal). ``min_force``: the smallest
-    peak push (N) and twist (N·m) a channel needs. Per channel: ``M``, ``M_std`` (kg; kg·m² for yaw), ``D``,
-    ``D_std`` (N·s/m; N·m·s/rad), ``r2`` of the fit, the designed ``M_a``, ``D_a`` (Eq. 5-6, the profile's), the
-    ratios, the seconds used, and for x, y the model's ``model_M``, ``model_D``; or ``identifiable: false`` with the
-    reason.
+
+def identify_admittance(log: FlightLog | FlightAnalysis, params: Params | None, mass_kg: float | None = None, *,
+                        rate_hz: float = 100.0,
+                        lowpass_hz: float = 2.0, active_frac: float = 0.1, min_force: tuple[float, float] = (2.0, 0.5),
+                        max_cond: float = 30.0, min_r2: float = 0.5) -> RenderedAdmittance:
+    """The rendered admittance of a flight, per channel (see the module docstring and :class:`AdmittanceChannel`).
+
+    ``log``: a flight, or its :class:`~replay.flight.FlightAnalysis` (``params`` then may be ``None``). ``mass_kg``:
+    the identified mass for the model's prediction (default the nominal). ``min_force``: the smallest peak push (N)
+    and twist (N·m) a channel needs. ``rate_hz``: the fit's grid; ``lowpass_hz``: the smoother's cut-off.
     """
-    out: dict[str, Any] = {"input": None, "lowpass_hz": lowpass_hz, "channels": {}}
+    flight = FlightAnalysis.of(log, params)
+    log, params = flight.log, flight.params
     if "pose" not in log or not log["pose"].has("x", "qw"):
-        out["note"] = "needs 'pose' (position and attitude) for the motion"
-        for ch in CHANNELS:
-            out["channels"][ch] = {"identifiable": False, "reason": "no pose in the log"}
-        return out
+        return RenderedAdmittance(None, lowpass_hz, {ch: AdmittanceChannel(False, "no pose in the log")
+                                                     for ch in CHANNELS},
+                                  note="needs 'pose' (position and attitude) for the motion")
     pose_t = np.asarray(log["pose"].t_ns)
     step = round(1e9 / rate_hz)
     grid = np.arange(pose_t[0], pose_t[-1] + 1, step, dtype=np.int64)
     dt = step * 1e-9
     win = max(5, round(2.0 / lowpass_hz / dt))  # samples the filter's transients are trimmed by (two periods)
     if grid.size < 2 * win:
-        for ch in CHANNELS:
-            out["channels"][ch] = {"identifiable": False, "reason": f"flight shorter than {2 * win * dt:.1f} s"}
-        return out
-    u, source = _inputs(log, params, grid)
+        short = AdmittanceChannel(False, f"flight shorter than {2 * win * dt:.1f} s")
+        return RenderedAdmittance(None, lowpass_hz, dict.fromkeys(CHANNELS, short))
+    u, source = _inputs(flight, grid)
     y = _outputs(log, grid)
-    out["input"] = source
     sos = signal.butter(4, lowpass_hz, fs=1.0 / dt, output="sos")
 
     def smooth(x: FloatArray) -> FloatArray:
@@ -154,9 +225,9 @@ def rendered_admittance(log: FlightLog, params: Params, mass_kg: float | None = 
     loop = horizontal_loop(params, m=params.nominal.mass if mass_kg is None else mass_kg,
                            derivative_cutoff=params.pid.derivative_cutoff)  # the discrete blocks' filtered D
     t_grid = np.arange(grid.size) * dt
+    channels: dict[str, AdmittanceChannel] = {}
     for j, ch in enumerate(CHANNELS):
         des = _designed(params, ch)
-        entry: dict[str, Any] = {"designed_M": des.M, "designed_D": des.D}
         fj = f_s[:, j]
         peak = float(np.max(np.abs(fj)))
         need = min_force[1] if ch == "yaw" else min_force[0]
@@ -165,29 +236,28 @@ def rendered_admittance(log: FlightLog, params: Params, mass_kg: float | None = 
         active[: win // 2] = False  # the smoother's edges
         active[-(win // 2) :] = False
         if peak < need or active.sum() < 2 * win:
-            entry.update(identifiable=False, reason=f"peak {'torque' if ch == 'yaw' else 'force'} {peak:.2f} "
-                         f"{'N·m' if ch == 'yaw' else 'N'} (needs {need}): the operator did not act on this channel")
-            out["channels"][ch] = entry
+            channels[ch] = AdmittanceChannel(
+                False, f"peak {'torque' if ch == 'yaw' else 'force'} {peak:.2f} {'N·m' if ch == 'yaw' else 'N'} "
+                f"(needs {need}): the operator did not act on this channel", des.M, des.D)
             continue
         n_eff = float(active.sum()) * dt * 2.0 * lowpass_hz
         M, M_std, D, D_std, r2, cond = _ls(a[active, j], v[active, j], fj[active], n_eff)
         if not cond <= max_cond:
-            entry.update(identifiable=False, reason=f"acceleration and velocity not separable (condition number "
-                         f"{cond:.0f} > {max_cond:.0f})")
-            out["channels"][ch] = entry
+            channels[ch] = AdmittanceChannel(False, f"acceleration and velocity not separable (condition number "
+                                             f"{cond:.0f} > {max_cond:.0f})", des.M, des.D)
             continue
         if not r2 >= min_r2:
-            entry.update(identifiable=False, r2=r2, reason=f"a mass and a damper explain only {max(r2, 0.0):.0%} of "
-                         f"the force (needs {min_r2:.0%}): the felt response is not admittance-like on this channel")
-            out["channels"][ch] = entry
+            channels[ch] = AdmittanceChannel(
+                False, f"a mass and a damper explain only {max(r2, 0.0):.0%} of the force (needs {min_r2:.0%}): the "
+                "felt response is not admittance-like on this channel", des.M, des.D, r2=r2)
             continue
-        entry.update(identifiable=True, M=M, M_std=M_std, D=D, D_std=D_std, r2=r2, condition_number=cond,
-                     M_ratio=M / des.M, D_ratio=D / des.D, seconds=float(active.sum() * dt))
+        model_M = model_D = None
         if ch in ("x", "y"):
             # Eq. (10): the loop as modelled driven by the measured force, smoothed and fitted alike
             _, x_model, _ = signal.lsim((loop.G_h.num, loop.G_h.den), u[:, j] - u[0, j], t_grid)
             vm, am = derivatives(np.asarray(x_model, dtype=float))
-            Mm, _, Dm, _, _, _ = _ls(am[active], vm[active], fj[active], n_eff)
-            entry.update(model_M=Mm, model_D=Dm)
-        out["channels"][ch] = entry
-    return out
+            model_M, _, model_D, _, _, _ = _ls(am[active], vm[active], fj[active], n_eff)
+        channels[ch] = AdmittanceChannel(True, None, des.M, des.D, M=M, M_std=M_std, D=D, D_std=D_std, r2=r2,
+                                         condition_number=cond, M_ratio=M / des.M, D_ratio=D / des.D,
+                                         seconds=float(active.sum() * dt), model_M=model_M, model_D=model_D)
+    return RenderedAdmittance(source, lowpass_hz, channels)

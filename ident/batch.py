@@ -75,7 +75,7 @@ from palletrone_logs.readers import SUFFIX_FORMAT
 from palletrone_logs.writers import atomic_path
 from replay.params import apply_overrides, load_profile
 
-from .cli import identify
+from .report import identify
 
 PROG = "palletrone-ident batch"
 HASH_CHUNK = 1 << 20

@@ -9,93 +9,28 @@ A log with a degenerate time base, or one that fails a unit/frame quality check,
 the file and the check; ``--ignore-quality`` runs it anyway, the failed checks in ``warnings``), and a figure no such
 vehicle can have is ``null`` with a warning, never a number (:mod:`ident.gate`).
 The sub-commands live in their own modules (``ident.batch``, ``ident.compare``); this module dispatches to them.
+The identification itself is :mod:`ident.report` (:func:`~ident.report.identify_flight`, a typed
+:class:`~ident.report.FlightReport`); this module only turns its ``to_json()`` into text or strict JSON
+(:func:`palletrone_logs.clikit.dumps`). ``identify`` and ``identify_details`` are re-exported from there.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from palletrone_logs import clikit, load
 from palletrone_logs.samples import default_flight
 from replay.params import apply_overrides, load_profile
 
+from .report import identify as identify  # re-exported: ``from ident.cli import identify`` keeps working
+from .report import identify_details as identify_details
+from .report import identify_flight
+
 PROG = "palletrone-ident"
-
-
-def identify(log: Any, params: Any, *, ignore_quality: bool = False) -> dict[str, Any]:
-    """The ``--json`` report of a loaded flight (see the README for the keys).
-
-    A degenerate time base, or a log failing a unit/frame quality check (unless ``ignore_quality``: then the failed
-    checks are warnings), is refused with our error (:mod:`ident.gate`); implausible figures are ``None``."""
-    return identify_details(log, params, ignore_quality=ignore_quality)[0]
-
-
-def identify_details(log: Any, params: Any, *, ignore_quality: bool = False,
-                     quality_checked: bool = False) -> tuple[dict[str, Any], Any, Any]:
-    """:func:`identify`'s report, and the ``FlightSignals`` and ``MassResult`` (recursive estimate, per-sample bins)
-    it was computed from, for callers that show more than the report (the review). ``quality_checked``: the caller
-    has run the quality gate already (see :func:`ident.gate.check_inputs`)."""
-    from replay.sanitize import clean_log
-
-    from .gate import check_inputs, withhold_implausible
-    from .inertia import identify_inertia
-    from .mass import flight_signals, identify_mass
-
-    quality_warnings = check_inputs(log, params, "identification", ignore_quality=ignore_quality,
-                                    quality_checked=quality_checked)
-    # NaN/inf samples held, repeated or backward stamps dropped, each said in the warnings (a zero time step would
-    # otherwise divide a derivative by zero)
-    used = ("imu", "wrench_cmd", "actuators", "pose", "velocity", "human_wrench_truth", "mass_truth")
-    log, input_warnings = clean_log(log, used, monotonic=used)
-    input_warnings = [*quality_warnings, *input_warnings]
-    sig = flight_signals(log, params)
-    mass = identify_mass(log, params, sig)
-    inertia = [identify_inertia(log, params, sig, mass, i) for i in range(len(mass.segments))]
-    out = mass.to_json()
-    out["inertia"] = inertia[0].to_json()  # the first mass segment; every segment's below
-    out["inertia_by_segment"] = [i.to_json() for i in inertia]
-    out["handle_arm_source"] = mass.handle_arm_source
-    out["wrench_source"] = sig.wrench_source
-    warnings = [*input_warnings, *mass.warnings]
-    for i, r in enumerate(inertia):
-        for axis, ok in zip("xyz", r.identifiable, strict=True):
-            if not ok:
-                warnings.append(f"inertia J_{axis}{axis} (segment {i}) not identifiable: excitation SNR "
-                                f"{r.excitation_snr['xyz'.index(axis)]:.1f} (needs >= 5), condition number "
-                                f"{r.condition_number:.0f}")
-    from .frf import frequency_response, frf_json
-
-    frf = frequency_response(log, params, mass.segments[0].mass_kg)
-    out["frf"] = frf_json(frf)
-    if not frf["fidelity"]["points"]:
-        warnings.append("frequency response: " + frf["fidelity"]["note"])
-    from .admittance import rendered_admittance
-
-    adm = rendered_admittance(log, params, mass.segments[0].mass_kg)
-    out["rendered_admittance"] = adm
-    for ch, e in adm["channels"].items():
-        if not e["identifiable"] and "did not act" not in e["reason"]:
-            warnings.append(f"rendered admittance ({ch}) not identifiable: {e['reason']}")
-    warnings += withhold_implausible(out, params)  # a figure no such vehicle can have is None, never a number
-    out["warnings"] = warnings
-    return out, sig, mass
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {k: _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float | np.floating):
-        return float(obj) if np.isfinite(obj) else None
-    return obj
 
 
 def _f(x: float | None, spec: str = ".3f") -> str:
@@ -153,8 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
 def handle(args: argparse.Namespace) -> int:
     path = Path(args.log) if args.log else default_flight()
     params = apply_overrides(load_profile(args.profile), args.set or [])
-    rep = _jsonable(identify(load(path, args.topics), params, ignore_quality=args.ignore_quality))
-    print(json.dumps(rep, indent=2) if args.json else format_report(path, rep))
+    report = identify_flight(load(path, args.topics), params, ignore_quality=args.ignore_quality)
+    rep = clikit.jsonable(report.to_json())  # NaN (not computed) as None: "-" in text, null in JSON
+    print(clikit.dumps(rep) if args.json else format_report(path, rep))
     return clikit.EXIT_OK
 
 

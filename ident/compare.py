@@ -29,19 +29,20 @@ No contact: the truth's force < 0.3 N and torque < 0.1 N·m, 0.5 s away from any
 it, the mass segments of ``ident.mass.identify_mass``. ``agreement``: every estimator's RMS difference from the
 DOB (the reference) per channel — the comparison that remains when the log has no truth.
 
-``disturbances``: stretches where the external wrench is not one a person at the handle makes — a force without the
-moment about the CoM that ᴮp_h would give it (Eq. 2), e.g. a gust at the CoM, a tether, a cargo weight being set
-down. On the reference estimator's ``[E_f, E_t]`` (0.1 s moving average, the static level of every cargo segment
-removed): the handle moment ``m = (ᴮp_h - ᴮp_c) × E_f`` and the torque seen ``E_t`` in pitch and yaw (the person's own
-twist is free in roll); flagged where |m| >= 0.5 N·m and the torque seen along ``m`` is below half of it, for at least
-0.3 s.
+``events``: the flight's one event timeline (:mod:`ident.events`: contacts, cargo events, disturbances), the same
+object ``palletrone-ident`` reports and the review shows; ``disturbances`` is its list of stretches where the
+external wrench is not one a person at the handle makes — a force without the moment about the CoM that ᴮp_h would
+give it (Eq. 2), e.g. a gust at the CoM, a tether, a cargo weight being set down, or a vertical force at the CoM that
+reverted within a few seconds (see :mod:`ident.events` for the rules).
+
+The result is typed: :class:`ComparisonReport` (one :class:`EstimatorFigures` per estimator); its
+:meth:`~ComparisonReport.to_json` is the ``--json`` object, made strict JSON only at the command line's edge
+(:func:`palletrone_logs.clikit.jsonable`).
 """
 
 from __future__ import annotations
 
 import argparse
-import itertools
-import json
 import sys
 import time
 from collections.abc import Sequence
@@ -56,8 +57,10 @@ from scipy import signal
 from scipy.ndimage import uniform_filter1d
 
 from palletrone_logs import FlightLog, clikit, load
+from palletrone_logs.clikit import jsonable as jsonable  # re-exported: the one JSON-safety function
 from palletrone_logs.errors import PalletroneError
 from palletrone_logs.samples import default_flight
+from replay.flight import FlightAnalysis
 from replay.params import Params, apply_overrides, load_profile
 
 from .estimators import (
@@ -70,6 +73,8 @@ from .estimators import (
     run_estimator,
     warm_up,
 )
+from .events import Disturbance, EventTimeline, flight_events
+from .events import dilate as _dilate
 
 PROG = "palletrone-ident compare"
 FloatArray = NDArray[np.float64]
@@ -80,33 +85,141 @@ CONTACT_FORCE_N, CONTACT_TORQUE_NM, CONTACT_GUARD_S = 0.3, 0.1, 0.5
 LAG_MAX_S, LAG_SMOOTH_S = 0.5, 0.05
 NOISE_HZ = 5.0
 LOADING_WINDOW_S = 2.0
-DIST_MOMENT_NM, DIST_SEEN, DIST_MIN_S, DIST_MERGE_S = 0.5, 0.5, 0.3, 0.2
+
+Channels = dict[str, float | None]
+"""A figure per channel: ``fx``, ``fy``, ``fz`` (N) or ``tz`` (N·m), body FRD; ``None`` where not computed."""
+
+
+def _none(channels: Sequence[str]) -> Channels:
+    return dict.fromkeys(channels)
+
+
+@dataclass
+class EstimatorFigures:
+    """One estimator's figures (see the module docstring; each per channel, ``None`` where not computed). ``error``:
+    why the estimator could not run (then only ``rmse_*``, ``lag_s``, ``bias_N``/``_Nm``, ``noise_*`` and
+    ``us_per_sample`` are reported, all ``None``). ``false_force_loading_*``: ``None`` when the flight has no cargo
+    loading; ``seconds``: the estimator's wall time; ``notes``: how it was set up."""
+
+    error: str | None = None
+    rmse_N: Channels = field(default_factory=lambda: _none(FORCES))
+    rmse_Nm: Channels = field(default_factory=lambda: _none(("tz",)))
+    lag_s: Channels = field(default_factory=lambda: _none(HUMAN_CHANNELS))
+    bias_N: Channels = field(default_factory=lambda: _none(FORCES))
+    bias_Nm: Channels = field(default_factory=lambda: _none(("tz",)))
+    bias_no_contact_N: Channels = field(default_factory=lambda: _none(FORCES))
+    bias_no_contact_Nm: Channels = field(default_factory=lambda: _none(("tz",)))
+    noise_N: Channels = field(default_factory=lambda: _none(FORCES))
+    noise_Nm: Channels = field(default_factory=lambda: _none(("tz",)))
+    false_force_loading_N: Channels | None = None
+    false_force_loading_Nm: Channels | None = None
+    us_per_sample: float | None = None
+    seconds: float | None = None
+    notes: dict[str, object] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """The estimator's object in ``estimators`` of ``compare --json``."""
+        out: dict[str, Any] = {"error": self.error, "rmse_N": dict(self.rmse_N), "rmse_Nm": dict(self.rmse_Nm),
+                               "lag_s": dict(self.lag_s), "bias_N": dict(self.bias_N), "bias_Nm": dict(self.bias_Nm)}
+        if self.error is not None:
+            out.update(noise_N=dict(self.noise_N), noise_Nm=dict(self.noise_Nm), us_per_sample=self.us_per_sample)
+            return out
+        ffl_n, ffl_nm = self.false_force_loading_N, self.false_force_loading_Nm
+        out.update(bias_no_contact_N=dict(self.bias_no_contact_N), bias_no_contact_Nm=dict(self.bias_no_contact_Nm),
+                   noise_N=dict(self.noise_N), noise_Nm=dict(self.noise_Nm),
+                   false_force_loading_N=None if ffl_n is None else dict(ffl_n),
+                   false_force_loading_Nm=None if ffl_nm is None else dict(ffl_nm),
+                   us_per_sample=self.us_per_sample, seconds=self.seconds, notes=dict(self.notes))
+        return out
+
+
+@dataclass
+class Agreement:
+    """Every estimator's RMS difference from the ``reference`` (the DOB when it ran): name -> (forces N, torque N·m)."""
+
+    reference: str
+    rms_diff: dict[str, tuple[Channels, Channels]] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        per = {n: {"rms_diff_N": dict(f), "rms_diff_Nm": dict(t)} for n, (f, t) in self.rms_diff.items()}
+        return {"reference": self.reference, "estimators": per}
+
+
+@dataclass
+class CargoSummary:
+    """Where the cargo was known from (``mass_truth``, ``identified`` or ``none``), the seconds it was on board and
+    its loading events (s from the first IMU sample)."""
+
+    source: str
+    on_board_s: float
+    loading_events_s: list[float]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"source": self.source, "on_board_s": self.on_board_s, "loading_events_s": list(self.loading_events_s)}
+
+
+@dataclass
+class ComparisonReport:
+    """The comparison of one flight (see the module docstring). ``events`` is ``None`` when no estimator could run:
+    then only ``file``, ``estimators`` (their errors), ``compile_s``, ``settle_s`` and ``warnings`` are reported."""
+
+    file: str
+    estimators: dict[str, EstimatorFigures]
+    compile_s: float
+    settle_s: float
+    warnings: list[str]
+    truth: bool = False
+    events: EventTimeline | None = None
+    agreement: Agreement | None = None
+    samples: int | None = None
+    duration_s: float | None = None
+    wrench_source: str | None = None
+    contact_source: str | None = None
+    no_contact_s: float | None = None
+    cargo: CargoSummary | None = None
+
+    @property
+    def disturbances(self) -> list[Disturbance]:
+        """The event timeline's disturbances (none when nothing ran)."""
+        return [] if self.events is None else list(self.events.disturbances)
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``compare --json`` object (README: ``truth``, ``estimators``, ``disturbances``, ``events``, …)."""
+        out: dict[str, Any] = {"file": self.file, "truth": self.truth,
+                               "estimators": {n: e.to_json() for n, e in self.estimators.items()},
+                               "disturbances": [], "compile_s": self.compile_s, "settle_s": self.settle_s}
+        if self.events is None:
+            out["warnings"] = list(self.warnings)
+            return out
+        if self.agreement is not None:
+            out["agreement"] = self.agreement.to_json()
+        timeline = self.events.to_json()
+        out["events"] = timeline
+        out["disturbances"] = timeline["disturbances"]
+        out.update({"samples": self.samples, "duration_s": self.duration_s, "wrench_source": self.wrench_source,
+                    "contact_source": self.contact_source, "no_contact_s": self.no_contact_s,
+                    "cargo": None if self.cargo is None else self.cargo.to_json(), "warnings": list(self.warnings)})
+        return out
 
 
 @dataclass
 class CompareResult:
-    """``report``: the ``--json`` dict (see the module docstring). ``series``: one row per IMU sample, ``t_ns`` and
-    ``<name>_fx``, ``<name>_fy``, ``<name>_fz`` (N), ``<name>_tz`` (N·m) per requested estimator (NaN for one that
-    could not run), ``truth_*`` when the log has the truth; body FRD. ``outputs``: the estimators' own outputs."""
+    """``summary``: the typed report; ``report``: its ``--json`` dict (see the module docstring). ``series``: one row
+    per IMU sample, ``t_ns`` and ``<name>_fx``, ``<name>_fy``, ``<name>_fz`` (N), ``<name>_tz`` (N·m) per requested
+    estimator (NaN for one that could not run), ``truth_*`` when the log has the truth; body FRD. ``outputs``: the
+    estimators' own outputs."""
 
-    report: dict[str, Any]
+    summary: ComparisonReport
     series: pd.DataFrame
     outputs: dict[str, EstimatorOutput] = field(default_factory=dict)
 
+    @property
+    def report(self) -> dict[str, Any]:
+        """``summary.to_json()`` (a new dict at each access)."""
+        return self.summary.to_json()
+
 
 # -- helpers -----------------------------------------------------------------------------------------------------------
-
-
-def _dilate(mask: BoolArray, n: int) -> BoolArray:
-    if n <= 0 or not mask.any():
-        return mask.copy()
-    return np.asarray(uniform_filter1d(mask.astype(float), 2 * n + 1, mode="nearest") > 1e-9)
-
-
-def _runs(mask: BoolArray) -> list[tuple[int, int]]:
-    """[start, end) index pairs of the True runs of ``mask``."""
-    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
 
 
 def _f(x: float) -> float | None:
@@ -176,9 +289,9 @@ def _cargo(log: FlightLog, params: Params, inp: FlightInputs, t_s: FloatArray,
         loads = [float((st[i + 1] - inp.t_ns[0]) * 1e-9) for i in steps]
         return m[idx] > m_bar + 0.1, loads, "mass_truth"
     try:
-        from .mass import identify_mass
+        from .mass import flight_mass
 
-        res = identify_mass(log, params)
+        res = flight_mass(inp.flight)  # the identification's own segments (computed once per flight)
     except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:
         warnings.append(f"cargo unknown (mass identification failed: {err})")
         return np.zeros(len(t_s), dtype=bool), [], "none"
@@ -201,81 +314,43 @@ def _no_contact(truth: FloatArray | None, dob: EstimatorOutput | None, inp: Flig
         return ~_dilate(busy, guard), "truth"
     if dob is None:
         return np.zeros(inp.n, dtype=bool), "none"
-    from .mass import FlightSignals, quiet_mask
+    from .mass import flight_signals, quiet_mask
 
-    t_s = (inp.t_ns - inp.t_ns[0]) * 1e-9
-    sig = FlightSignals(inp.t_ns, t_s, inp.f_imu, inp.gyro, dob.wrench, dob.wrench[:, :3], dob.wrench[:, 3:],
-                        inp.wrench_source, inp.dt)
-    return quiet_mask(sig, inp.handle_arm, 1.5, 0.5), "dob"
-
-
-# -- disturbance attribution -------------------------------------------------------------------------------------------
-
-
-def disturbances(out: EstimatorOutput, inp: FlightInputs, quiet: BoolArray, events_s: list[float],
-                 t_s: FloatArray) -> list[dict[str, Any]]:
-    """Stretches of an external wrench inconsistent with a push at the handle (see the module docstring)."""
-    n = len(t_s)
-    k = max(1, round(0.1 / inp.dt))
-    w = uniform_filter1d(out.wrench, k, axis=0, mode="nearest")
-    edges = [0, *[int(np.searchsorted(t_s, e)) for e in events_s], n]
-    base = np.zeros_like(w)
-    for a, b in itertools.pairwise(edges):
-        if b <= a:
-            continue
-        q = np.flatnonzero(quiet[a:b]) + a
-        base[a:b] = np.median(w[q] if len(q) >= k else w[a:b], axis=0)
-    d = w - base
-    f, tq = d[:, :3], d[:, 3:]
-    m = np.cross(inp.handle_vector, f)  # Eq. (2): the moment a force at the handle has about the CoM
-    m_yz, t_yz = m[:, 1:], tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
-    mag = np.linalg.norm(m_yz, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        seen = np.einsum("ij,ij->i", t_yz, m_yz) / mag**2  # fraction of the handle moment the torque shows
-    flag = (mag >= DIST_MOMENT_NM) & (seen < DIST_SEEN) & (t_s >= SETTLE_S)
-    gap = round(DIST_MERGE_S / inp.dt)
-    flag = ~_dilate(~_dilate(flag, gap // 2), gap // 2)  # close short gaps
-    spans = []
-    for a, b in _runs(flag):
-        if (b - a) * inp.dt < DIST_MIN_S:
-            continue
-        peak = int(a + np.argmax(np.linalg.norm(f[a:b], axis=1)))
-        spans.append({
-            "t_start_s": float(t_s[a]), "t_end_s": float(t_s[b - 1]), "duration_s": float((b - a) * inp.dt),
-            "peak_force_N": float(np.linalg.norm(f[peak])), "force_at_peak_N": [float(x) for x in f[peak]],
-            "handle_moment_Nm": float(np.median(mag[a:b])),
-            "torque_seen_fraction": float(np.median(seen[a:b])),
-            "source": out.name,
-            "reason": "force without the moment about the CoM a push at the handle p_h would give (Eq. 2)",
-        })
-    return spans
+    # the flight's own DOB signals (the same mask as the identification's and the event timeline's, computed once)
+    return quiet_mask(flight_signals(inp.flight), inp.handle_arm, 1.5, 0.5), "dob"
 
 
 # -- the comparison ----------------------------------------------------------------------------------------------------
 
 
-def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = DEFAULT_ESTIMATORS, *,
+def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
+                   estimators: Sequence[str] = DEFAULT_ESTIMATORS, *,
                    settle_s: float = SETTLE_S, ignore_quality: bool = False,
-                   quality_checked: bool = False) -> CompareResult:
+                   quality_checked: bool = False, keep_outputs: bool = True) -> CompareResult:
     """Run ``estimators`` on ``log`` and compare them (see the module docstring for every figure).
+
+    ``keep_outputs=False``: of each estimator's output keep only its human wrench (what the figures and the series
+    need), its external wrench and extra series freed before the next estimator runs (the review's memory).
 
     A degenerate ``imu`` time base, or a log failing a unit/frame quality check (unless ``ignore_quality``: then the
     failed checks are warnings of the report), is refused with our error (:func:`ident.gate.check_inputs`;
-    ``quality_checked``: the caller has gated the log already)."""
-    from .gate import check_inputs, drop_degenerate
+    ``quality_checked``: the caller has gated the log already). ``log`` may be the flight's
+    :class:`~replay.flight.FlightAnalysis` (its one replay, cleaning and mass segments are then shared)."""
+    from .gate import check_inputs
 
     names = list(dict.fromkeys(estimators))
     unknown = [e for e in names if e not in ESTIMATORS]
     if unknown or not names:
         raise EstimatorError(f"unknown estimator(s) {', '.join(map(repr, unknown)) or '(none given)'}; choose from "
                              f"{', '.join(ESTIMATORS)}")
-    warnings: list[str] = check_inputs(log, params, "the estimator comparison", ignore_quality=ignore_quality,
-                                       quality_checked=quality_checked)
-    # a stream whose stamps are all equal or reversed is left out (the estimators needing it say so), with a warning
-    log, dropped = drop_degenerate(log, ("pose", "velocity", "wrench_cmd", "actuators", "human_wrench_truth",
-                                         "mass_truth"))
-    warnings += dropped
-    inp = FlightInputs(log, params)
+    flight = FlightAnalysis.of(log, params)
+    warnings: list[str] = check_inputs(flight.raw, flight.profile, "the estimator comparison",
+                                       ignore_quality=ignore_quality, quality_checked=quality_checked)
+    # the flight's one cleaning (a stream whose stamps are all equal or reversed is left out, and the estimators
+    # needing it say so) and its clock, each with a warning
+    warnings += flight.warnings
+    log, params = flight.log, flight.params
+    inp = FlightInputs(flight)
     t0 = time.perf_counter()
     warm_up()
     compile_s = time.perf_counter() - t0
@@ -283,15 +358,17 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
     errors: dict[str, str] = {}
     for name in names:
         try:
-            outputs[name] = run_estimator(name, inp)
+            out = run_estimator(name, inp)
+            if not keep_outputs:
+                out = EstimatorOutput(out.name, out.t_ns, np.empty((0, 6)), out.human, out.seconds, {}, out.notes)
+            outputs[name] = out
+            del out
         except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:
             errors[name] = str(err) if isinstance(err, PalletroneError) else f"{name} failed: {err}"
-    report: dict[str, Any] = {"file": inp.source, "truth": False, "estimators": {}, "disturbances": [],
-                              "compile_s": compile_s, "settle_s": settle_s}
     if not outputs:  # nothing ran (e.g. no usable imu): the errors are the report
-        report["estimators"] = {n: _failed(errors[n]) for n in names}
-        report["warnings"] = warnings
-        return CompareResult(report, pd.DataFrame({"t_ns": np.zeros(0, dtype=np.int64)}), outputs)
+        failed = ComparisonReport(inp.source, {n: EstimatorFigures(error=errors[n]) for n in names}, compile_s,
+                                  settle_s, warnings)
+        return CompareResult(failed, pd.DataFrame({"t_ns": np.zeros(0, dtype=np.int64)}), outputs)
 
     t = inp.t_ns
     t_s = (t - t[0]) * 1e-9
@@ -309,28 +386,25 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
     nc = quiet & valid
     min_n = max(2, round(0.2 / dt))
 
-    per: dict[str, Any] = {}
+    per: dict[str, EstimatorFigures] = {}
     for name in names:
         if name in errors:
-            per[name] = _failed(errors[name])
+            per[name] = EstimatorFigures(error=errors[name])
             continue
         o = outputs[name]
         h = o.human
-        entry: dict[str, Any] = {"error": None}
+        fig = EstimatorFigures(us_per_sample=o.us_per_sample, seconds=o.seconds, notes=o.notes)
         if truth is not None:
             resid = h - truth
-            entry["rmse_N"], entry["rmse_Nm"] = _split(np.sqrt(np.mean(resid[valid] ** 2, axis=0)))
+            fig.rmse_N, fig.rmse_Nm = _split(np.sqrt(np.mean(resid[valid] ** 2, axis=0)))
             lags = []
             for j in range(4):
                 moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
                 lags.append(_lag(h[valid, j], truth[valid, j], dt) if moving else float("nan"))
-            entry["lag_s"] = _per_channel(np.array(lags), HUMAN_CHANNELS)
-        else:
-            entry["rmse_N"], entry["rmse_Nm"] = _split(np.full(4, np.nan))
-            entry["lag_s"] = _per_channel(np.full(4, np.nan), HUMAN_CHANNELS)
-        entry["bias_N"], entry["bias_Nm"] = _split(_masked_mean(h, nc & cargo, min_n))
-        entry["bias_no_contact_N"], entry["bias_no_contact_Nm"] = _split(_masked_mean(h, nc, min_n))
-        entry["noise_N"], entry["noise_Nm"] = _split(_highpass_std(h, nc, fs, min_n))
+            fig.lag_s = _per_channel(np.array(lags), HUMAN_CHANNELS)
+        fig.bias_N, fig.bias_Nm = _split(_masked_mean(h, nc & cargo, min_n))
+        fig.bias_no_contact_N, fig.bias_no_contact_Nm = _split(_masked_mean(h, nc, min_n))
+        fig.noise_N, fig.noise_Nm = _split(_highpass_std(h, nc, fs, min_n))
         if events:
             ref = h - truth if truth is not None else h
             peaks = np.zeros(4)
@@ -338,33 +412,23 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
                 win = (t_s >= e) & (t_s <= e + LOADING_WINDOW_S)
                 if win.any():
                     peaks = np.maximum(peaks, np.abs(ref[win]).max(axis=0))
-            entry["false_force_loading_N"], entry["false_force_loading_Nm"] = _split(peaks)
-        else:
-            entry["false_force_loading_N"], entry["false_force_loading_Nm"] = None, None
-        entry["us_per_sample"] = o.us_per_sample
-        entry["seconds"] = o.seconds
-        entry["notes"] = o.notes
-        per[name] = entry
-    report["estimators"] = per
-    report["truth"] = truth is not None
+            fig.false_force_loading_N, fig.false_force_loading_Nm = _split(peaks)
+        per[name] = fig
 
     ref_name = "dob" if "dob" in outputs else next(iter(outputs))
-    agree: dict[str, Any] = {}
+    agreement = Agreement(ref_name)
     for name, o in outputs.items():
         if name == ref_name:
             continue
         diff = o.human[valid] - outputs[ref_name].human[valid]
-        rf, rt = _split(np.sqrt(np.mean(diff**2, axis=0)))
-        agree[name] = {"rms_diff_N": rf, "rms_diff_Nm": rt}
-    report["agreement"] = {"reference": ref_name, "estimators": agree}
-    dist_src = dob if dob is not None else outputs[ref_name]
-    report["disturbances"] = disturbances(dist_src, inp, quiet, events, t_s)
-    report.update({
-        "samples": len(t), "duration_s": float(t_s[-1]), "wrench_source": inp.wrench_source,
-        "contact_source": contact_source, "no_contact_s": float(nc.sum() * dt),
-        "cargo": {"source": cargo_source, "on_board_s": float(cargo.sum() * dt), "loading_events_s": events},
-        "warnings": warnings,
-    })
+        agreement.rms_diff[name] = _split(np.sqrt(np.mean(diff**2, axis=0)))
+    # the flight's one event timeline (ident.events): the same contacts, cargo events and disturbances as
+    # palletrone-ident's and the review's
+    summary = ComparisonReport(
+        inp.source, per, compile_s, settle_s, warnings, truth=truth is not None, events=flight_events(flight),
+        agreement=agreement, samples=len(t), duration_s=float(t_s[-1]), wrench_source=inp.wrench_source,
+        contact_source=contact_source, no_contact_s=float(nc.sum() * dt),
+        cargo=CargoSummary(cargo_source, float(cargo.sum() * dt), events))
 
     del inp  # its signals on the IMU stamps (~0.15 GB on a 10-minute 1 kHz flight) are not needed any more
     cols: dict[str, Any] = {"t_ns": t}
@@ -376,34 +440,10 @@ def compare_flight(log: FlightLog, params: Params, estimators: Sequence[str] = D
         for j, c in enumerate(HUMAN_CHANNELS):
             cols[f"truth_{c}"] = truth[:, j]
     # the table's columns are the estimates themselves (views): not a second copy of every estimate
-    return CompareResult(report, pd.DataFrame(cols, copy=False), outputs)
-
-
-def _failed(message: str) -> dict[str, Any]:
-    none_f = dict.fromkeys(FORCES)
-    return {"error": message, "rmse_N": none_f, "rmse_Nm": {"tz": None}, "lag_s": dict.fromkeys(HUMAN_CHANNELS),
-            "bias_N": none_f, "bias_Nm": {"tz": None}, "noise_N": none_f, "noise_Nm": {"tz": None},
-            "us_per_sample": None}
+    return CompareResult(summary, pd.DataFrame(cols, copy=False), outputs)
 
 
 # -- command line ------------------------------------------------------------------------------------------------------
-
-
-def jsonable(obj: Any) -> Any:
-    """The report with NaN / inf as ``None`` and numpy scalars as Python numbers (strict JSON)."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, bool | np.bool_):
-        return bool(obj)
-    if isinstance(obj, int | np.integer):
-        return int(obj)
-    if isinstance(obj, float | np.floating):
-        return float(obj) if np.isfinite(obj) else None
-    return obj
 
 
 def _fmt(x: float | None, spec: str = ".2f") -> str:
@@ -474,13 +514,13 @@ def handle(args: argparse.Namespace) -> int:
         check_output(target, inputs=inputs)
     params = apply_overrides(load_profile(args.profile), args.set or [])
     res = compare_flight(load(path, args.topics), params, names, ignore_quality=args.ignore_quality)
-    rep = jsonable(res.report)
+    rep = clikit.jsonable(res.summary.to_json())  # NaN (not computed) as None: "-" in text, null in JSON
     if target is not None:
         with atomic_path(target, inputs=inputs) as tmp:
             write_parquet(res.series, tmp)
         print(f"wrote {target}: {len(res.series)} rows, {len(res.series.columns)} columns",
               file=sys.stderr if args.json else sys.stdout)
-    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    print(clikit.dumps(rep) if args.json else format_report(rep))
     return clikit.EXIT_OK
 
 

@@ -9,10 +9,14 @@ H1 = P_uy / P_uu (Welch, Hann windows of ``segment_s``, 50 % overlap) with the m
 Beside it: the model A_h(s) = G_h(s) s² of Eq. (10) with the identified mass, and the nominal Ā_h(s) of Eq. (11).
 Fidelity = how far the felt response is from the nominal one where the measurement is trustworthy (coherence >=
 ``coherence_min``, inside ``band_hz``): RMS and worst magnitude deviation in dB and phase deviation in degrees.
+
+:func:`identify_frf` gives the typed :class:`FrfResult`; its :meth:`FrfResult.to_json` is the ``frf`` object of
+``palletrone-ident --json``. :func:`frequency_response` is the same result as a plain dict (curves as arrays).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,20 +26,22 @@ from scipy import signal
 from palletrone_logs import FlightLog
 from palletrone_logs.frames import quat_to_yaw
 from replay.analysis import horizontal_loop
-from replay.estimate import estimate, hold
+from replay.estimate import hold
+from replay.flight import FlightAnalysis
 from replay.params import Params
 
 FloatArray = NDArray[np.float64]
 
 
-def human_force(log: FlightLog, params: Params, t_ns: NDArray[np.int64], axis: int) -> tuple[FloatArray, str]:
-    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source."""
+def human_force(flight: FlightAnalysis, t_ns: NDArray[np.int64], axis: int) -> tuple[FloatArray, str]:
+    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source (the flight's one replay)."""
+    log = flight.log
     name = "xyz"[axis]
     if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx"):
         h = log["human_wrench_truth"]
         return hold(np.asarray(h.t_ns), h[f"f{name}"][:, None], t_ns)[:, 0], "human_wrench_truth"
-    tab = estimate(log, params, compare=False).table
-    return hold(tab["t_ns"].to_numpy(), tab[[f"human_f{name}"]].to_numpy(), t_ns)[:, 0], "estimate (Eq. 8)"
+    res = flight.replay
+    return hold(flight.t_ns, res.columns(f"human_f{name}"), t_ns)[:, 0], "estimate (Eq. 8)"
 
 
 def _h1(u: FloatArray, y: FloatArray, fs: float, nper: int,
@@ -52,25 +58,98 @@ def _h1(u: FloatArray, y: FloatArray, fs: float, nper: int,
     return f, h, coh
 
 
-def frequency_response(log: FlightLog, params: Params, mass_kg: float, *, axis: int = 0, segment_s: float = 8.0,
-                       coherence_min: float = 0.8, band_hz: tuple[float, float] = (0.05, 5.0)) -> dict[str, Any]:
-    """FRF human force → acceleration and → position along body ``axis`` (0 = x, 1 = y), model, nominal, fidelity."""
-    imu = log["imu"]
-    t = np.asarray(imu.t_ns)
-    fs = 1e9 / float(np.median(np.diff(t)))
-    u, source = human_force(log, params, t, axis)
+@dataclass(frozen=True)
+class FrfCurves:
+    """One output's response on the frequencies of :attr:`FrfResult.freq_hz` (each (F,), complex, output unit per N):
+    the empirical ``H1`` with its ``coherence`` (F,) (1), the ``model`` of Eq. (10) and the ``nominal`` of Eq. (11)."""
+
+    H1: NDArray[np.complex128]
+    coherence: FloatArray
+    model: NDArray[np.complex128]
+    nominal: NDArray[np.complex128]
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """How far the felt response is from the nominal Eq. (11) where coherent (see the module docstring): ``points``
+    frequencies inside ``band_hz`` (Hz); deviations in dB and degrees, RMS and worst, and the RMS deviations from the
+    model Eq. (10). ``points == 0``: nothing coherent, ``note`` says why and the figures are ``None``."""
+
+    points: int
+    band_hz: tuple[float, float] | None = None
+    mag_dev_db_rms: float | None = None
+    mag_dev_db_max: float | None = None
+    phase_dev_deg_rms: float | None = None
+    phase_dev_deg_max: float | None = None
+    model_mag_dev_db_rms: float | None = None
+    model_phase_dev_deg_rms: float | None = None
+    note: str | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``frf.fidelity`` object of ``palletrone-ident --json``."""
+        if not self.points:
+            return {"band_hz": None, "points": 0, "note": self.note}
+        return {"band_hz": None if self.band_hz is None else list(self.band_hz), "points": self.points,
+                "mag_dev_db_rms": self.mag_dev_db_rms, "mag_dev_db_max": self.mag_dev_db_max,
+                "phase_dev_deg_rms": self.phase_dev_deg_rms, "phase_dev_deg_max": self.phase_dev_deg_max,
+                "model_mag_dev_db_rms": self.model_mag_dev_db_rms,
+                "model_phase_dev_deg_rms": self.model_phase_dev_deg_rms}
+
+
+@dataclass(frozen=True)
+class FrfResult:
+    """FRF human force → motion along body ``axis`` (``"x"`` / ``"y"``): ``freq_hz`` (F,) Hz, Welch segments of
+    ``segment_s``; ``accel`` (to the IMU's specific force, m/s² per N) and, when the log has a pose, ``position``
+    (to the body displacement, m per N); the :class:`Fidelity` figure. ``input``: the force's source."""
+
+    axis: str
+    input: str
+    freq_hz: FloatArray
+    segment_s: float
+    accel: FrfCurves
+    fidelity: Fidelity
+    position: FrfCurves | None = None
+
+    def to_json(self, f_max_hz: float = 10.0) -> dict[str, Any]:
+        """The ``frf`` object of ``palletrone-ident --json``: fidelity, and the acceleration's curves up to
+        ``f_max_hz`` (magnitude in dB, phase in degrees)."""
+        keep = self.freq_hz <= f_max_hz
+
+        def curve(z: NDArray[np.complex128]) -> dict[str, list[float]]:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                return {"mag_db": (20 * np.log10(np.abs(z[keep]))).tolist(),
+                        "phase_deg": np.degrees(np.angle(z[keep])).tolist()}
+
+        a = self.accel
+        return {"axis": self.axis, "input": self.input, "output": "acceleration", "segment_s": self.segment_s,
+                "freq_hz": self.freq_hz[keep].tolist(), "H1": curve(a.H1), "coherence": a.coherence[keep].tolist(),
+                "model": curve(a.model), "nominal": curve(a.nominal), "fidelity": self.fidelity.to_json()}
+
+
+def identify_frf(log: FlightLog | FlightAnalysis, params: Params | None, mass_kg: float, *, axis: int = 0,
+                 segment_s: float = 8.0, coherence_min: float = 0.8,
+                 band_hz: tuple[float, float] = (0.05, 5.0)) -> FrfResult:
+    """FRF human force → acceleration and → position along body ``axis`` (0 = x, 1 = y), model, nominal, fidelity.
+
+    ``log``: a flight, or its :class:`~replay.flight.FlightAnalysis` (``params`` then may be ``None``);
+    ``mass_kg``: the identified mass (kg) the Eq. (10) model uses."""
+    flight = FlightAnalysis.of(log, params)
+    log, params = flight.log, flight.params
+    imu = flight.imu
+    t = flight.t_ns
+    fs = flight.clock.rate_hz
+    u, source = human_force(flight, t, axis)
     u = u - np.mean(u)
     acc = imu[f"accel_{'xyz'[axis]}"] - np.mean(imu[f"accel_{'xyz'[axis]}"])
     nper = min(len(t), max(16, round(segment_s * fs)))
     _, puu = signal.welch(u, fs, nperseg=nper)
     f, h_acc, coh_acc = _h1(u, acc, fs, nper, puu)
-    out: dict[str, Any] = {"axis": "xyz"[axis], "input": source, "freq_hz": f, "segment_s": nper / fs}
     w = 2 * np.pi * f
     loop = horizontal_loop(params, m=mass_kg)
     with np.errstate(divide="ignore", invalid="ignore"):  # the position loop's double integrator at f = 0
-        model, nominal = loop.A_h.freqresp(w), loop.A_bar_h.freqresp(w)
+        model, nominal = loop.A_h.freqresp(w), loop.A_bar_h.freqresp(w)  # Eq. (10), Eq. (11)
         g_model, g_nominal = loop.G_h.freqresp(w), loop.G_bar_h.freqresp(w)
-    out["accel"] = {"H1": h_acc, "coherence": coh_acc, "model": model, "nominal": nominal}
+    position = None
     if "pose" in log and log["pose"].has("qw"):
         pose = log["pose"]
         p = hold(np.asarray(pose.t_ns), pose.columns("x", "y"), t)
@@ -79,43 +158,48 @@ def frequency_response(log: FlightLog, params: Params, mass_kg: float, *, axis: 
         d = p - p[0]
         body = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])[:, axis]
         _, h_pos, coh_pos = _h1(u, signal.detrend(body), fs, nper, puu)
-        out["position"] = {"H1": h_pos, "coherence": coh_pos, "model": g_model, "nominal": g_nominal}
+        position = FrfCurves(h_pos, coh_pos, g_model, g_nominal)
     good = (coh_acc >= coherence_min) & (f >= band_hz[0]) & (f <= band_hz[1])
-    out["fidelity"] = _fidelity(h_acc, nominal, model, good, f)
+    return FrfResult("xyz"[axis], source, f, nper / fs, FrfCurves(h_acc, coh_acc, model, nominal),
+                     _fidelity(h_acc, nominal, model, good, f), position)
+
+
+def frequency_response(log: FlightLog | FlightAnalysis, params: Params | None, mass_kg: float, *, axis: int = 0,
+                       segment_s: float = 8.0, coherence_min: float = 0.8,
+                       band_hz: tuple[float, float] = (0.05, 5.0)) -> dict[str, Any]:
+    """:func:`identify_frf` as a plain dict: ``axis``, ``input``, ``freq_hz``, ``segment_s``, ``accel`` and (with a
+    pose) ``position`` ``{H1, coherence, model, nominal}`` as arrays, ``fidelity`` as its JSON object."""
+    res = identify_frf(log, params, mass_kg, axis=axis, segment_s=segment_s, coherence_min=coherence_min,
+                       band_hz=band_hz)
+
+    def curves(c: FrfCurves) -> dict[str, Any]:
+        return {"H1": c.H1, "coherence": c.coherence, "model": c.model, "nominal": c.nominal}
+
+    out: dict[str, Any] = {"axis": res.axis, "input": res.input, "freq_hz": res.freq_hz, "segment_s": res.segment_s,
+                           "accel": curves(res.accel)}
+    if res.position is not None:
+        out["position"] = curves(res.position)
+    out["fidelity"] = res.fidelity.to_json()
     return out
 
 
 def _fidelity(h: NDArray[np.complex128], nominal: NDArray[np.complex128], model: NDArray[np.complex128],
-              good: NDArray[np.bool_], f: FloatArray) -> dict[str, Any]:
+              good: NDArray[np.bool_], f: FloatArray) -> Fidelity:
+    """The fidelity of ``h`` (F,) against ``nominal`` and ``model`` (F,), complex, on the frequencies ``f`` (F,) Hz
+    where ``good`` (F,)."""
     if not good.any():
-        return {"band_hz": None, "points": 0, "note": "no frequency with enough coherence: not enough excitation"}
+        return Fidelity(0, note="no frequency with enough coherence: not enough excitation")
     r_nom = h[good] / nominal[good]
     r_mod = h[good] / model[good]
     mag = 20 * np.log10(np.abs(r_nom))
     ph = np.degrees(np.angle(r_nom))
-    return {
-        "band_hz": [float(f[good].min()), float(f[good].max())],
-        "points": int(good.sum()),
-        "mag_dev_db_rms": float(np.sqrt(np.mean(mag**2))),
-        "mag_dev_db_max": float(np.max(np.abs(mag))),
-        "phase_dev_deg_rms": float(np.sqrt(np.mean(ph**2))),
-        "phase_dev_deg_max": float(np.max(np.abs(ph))),
-        "model_mag_dev_db_rms": float(np.sqrt(np.mean((20 * np.log10(np.abs(r_mod))) ** 2))),
-        "model_phase_dev_deg_rms": float(np.sqrt(np.mean(np.degrees(np.angle(r_mod)) ** 2))),
-    }
-
-
-def frf_json(out: dict[str, Any], f_max_hz: float = 10.0) -> dict[str, Any]:
-    """The ``frf`` object of ``palletrone-ident --json``: fidelity, and the curves up to ``f_max_hz``."""
-    f = out["freq_hz"]
-    keep = f <= f_max_hz
-
-    def curve(z: NDArray[np.complex128]) -> dict[str, list[float]]:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return {"mag_db": (20 * np.log10(np.abs(z[keep]))).tolist(),
-                    "phase_deg": np.degrees(np.angle(z[keep])).tolist()}
-
-    a = out["accel"]
-    return {"axis": out["axis"], "input": out["input"], "output": "acceleration", "segment_s": out["segment_s"],
-            "freq_hz": f[keep].tolist(), "H1": curve(a["H1"]), "coherence": a["coherence"][keep].tolist(),
-            "model": curve(a["model"]), "nominal": curve(a["nominal"]), "fidelity": out["fidelity"]}
+    return Fidelity(
+        points=int(good.sum()),
+        band_hz=(float(f[good].min()), float(f[good].max())),
+        mag_dev_db_rms=float(np.sqrt(np.mean(mag**2))),
+        mag_dev_db_max=float(np.max(np.abs(mag))),
+        phase_dev_deg_rms=float(np.sqrt(np.mean(ph**2))),
+        phase_dev_deg_max=float(np.max(np.abs(ph))),
+        model_mag_dev_db_rms=float(np.sqrt(np.mean((20 * np.log10(np.abs(r_mod))) ** 2))),
+        model_phase_dev_deg_rms=float(np.sqrt(np.mean(np.degrees(np.angle(r_mod)) ** 2))),
+    )

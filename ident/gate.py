@@ -34,6 +34,8 @@ import numpy as np
 from palletrone_logs import FlightLog, Stream
 from palletrone_logs.errors import LogError
 from palletrone_logs.quality import gate
+from replay.flight import drop_degenerate as drop_degenerate  # re-exported: the flight's one cleaning uses it
+from replay.flight import time_base_problem as _time_base_problem
 from replay.params import Params
 
 MIN_SECONDS = 1.0
@@ -48,26 +50,9 @@ class FlightDataError(LogError, ValueError):
 
 
 def time_base_problem(s: Stream, min_seconds: float = MIN_SECONDS) -> str | None:
-    """What is wrong with the stamps of ``s`` for an analysis (a phrase after the stream's name), or ``None``."""
-    t = np.asarray(s.t_ns, dtype=np.int64)
-    n = len(t)
-    if n == 0:
-        return "has no samples"
-    if n == 1:
-        return "has one sample"
-    if not bool(np.any(t != t[0])):
-        return f"has {n} samples, all with the same stamp"
-    down, up = int(np.sum(t[1:] < t[:-1])), int(np.sum(t[1:] > t[:-1]))  # comparisons: no int64 overflow
-    if down > up:
-        return f"stamps run backwards ({down} of {n - 1} steps go back in time: a log in reversed order?)"
-    keep = np.concatenate([[True], t[1:] > np.maximum.accumulate(t)[:-1]])
-    kept = t[keep]
-    span = (float(kept[-1]) - float(kept[0])) * 1e-9
-    if span < min_seconds:
-        dropped = n - len(kept)
-        after = f" after dropping {dropped} stamp(s) not later than an earlier one" if dropped else ""
-        return f"spans only {span:.3g} s{after}"
-    return None
+    """What is wrong with the stamps of ``s`` for an analysis (a phrase after the stream's name), or ``None``
+    (:func:`replay.flight.time_base_problem`, with this module's :data:`MIN_SECONDS` by default)."""
+    return _time_base_problem(s, min_seconds)
 
 
 def check_time_base(log: FlightLog, purpose: str, streams: Sequence[str] = ("imu",),
@@ -82,21 +67,6 @@ def check_time_base(log: FlightLog, purpose: str, streams: Sequence[str] = ("imu
             raise FlightDataError(log.metadata.source_file or None,
                                   f"{name} {problem}; {purpose} needs at least {min_seconds:g} s of {name} samples "
                                   f"with increasing stamps")
-
-
-def drop_degenerate(log: FlightLog, names: Sequence[str]) -> tuple[FlightLog, list[str]]:
-    """``log`` without those of the streams ``names`` whose stamps are all the same or run backwards (a derivative
-    or a rate of them would divide by zero), and a warning for each stream left out (the log itself when none is)."""
-    bad: dict[str, str] = {}
-    for name in names:
-        if name in log and len(log[name]) > 1:
-            problem = time_base_problem(log[name], 0.0)
-            if problem is not None:
-                bad[name] = problem
-    if not bad:
-        return log, []
-    kept = FlightLog([s for n, s in log.items() if n not in bad], log.metadata)
-    return kept, [f"{n} {p}: not used" for n, p in bad.items()]
 
 
 def check_inputs(log: FlightLog, params: Params, purpose: str, *, ignore_quality: bool = False,

@@ -9,8 +9,9 @@ and J_yy are fitted together with the CoM height when the actuators' horizontal 
 static torques give only the CoM's x and y).
 
 An axis is *identifiable* only when its angular acceleration stands clearly above the derivative's noise
-(``excitation_snr >= 5``) and the three regressors are not nearly collinear (condition number of their Gram matrix
-``<= 1e3``); otherwise its value is reported as ``None``, never as a number.
+(``excitation_snr >= 5``), the three regressors are not nearly collinear (condition number of their Gram matrix
+``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a short segment is not enough, whatever its
+SNR); otherwise its value is reported as ``None``, never as a number.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from scipy.signal import savgol_filter
 from palletrone_logs import FlightLog
 from replay.blocks.allocation import Allocator
 from replay.estimate import hold
+from replay.flight import FlightAnalysis
 from replay.params import Params
 
 from .mass import FlightSignals, MassResult
@@ -32,6 +34,9 @@ from .mass import FlightSignals, MassResult
 FloatArray = NDArray[np.float64]
 SNR_MIN = 5.0
 COND_MAX = 1e3
+MIN_FIT_S = 1.0
+"""s: an axis fitted on less than this of samples (a short segment, or few contact-free samples) is not
+identifiable, whatever its SNR."""
 
 
 @dataclass
@@ -44,11 +49,13 @@ class InertiaResult:
     torque_source: str
     segment: tuple[float, float]  # s, the mass segment used
     com_z_m: float | None = None  # m body FRD, the CoM height fitted with J_xx, J_yy (None: not identifiable)
+    fit_s: float = 0.0  # s of samples fitted (identifiable needs >= MIN_FIT_S)
 
     def to_json(self) -> dict[str, Any]:
         return {"J_diag": self.J_diag, "J_std": self.J_std, "identifiable": self.identifiable,
                 "excitation_snr": self.excitation_snr, "condition_number": self.condition_number,
-                "torque_source": self.torque_source, "segment_s": list(self.segment), "com_z_m": self.com_z_m}
+                "torque_source": self.torque_source, "segment_s": list(self.segment), "com_z_m": self.com_z_m,
+                "fit_s": self.fit_s}
 
 
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
@@ -116,13 +123,23 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
     snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
     G = A.T @ A if len(idx) else np.eye(3)
     cond = float(np.linalg.cond(G / np.maximum(np.diag(G), 1e-30)[:, None])) if len(idx) else float("inf")
-    ident = [bool(snr[i] >= SNR_MIN and cond <= COND_MAX and np.isfinite(J_est[i]) and J_est[i] > 0)
+    enough = len(idx) * s.dt >= MIN_FIT_S
+    ident = [bool(enough and snr[i] >= SNR_MIN and cond <= COND_MAX and np.isfinite(J_est[i]) and J_est[i] > 0)
              for i in range(3)]
     return InertiaResult(
         [float(J_est[i]) if ident[i] else None for i in range(3)],
         [float(std[i]) if ident[i] else None for i in range(3)],
-        ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s), com_z,
+        ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s), com_z, float(len(idx) * s.dt),
     )
+
+
+def flight_inertia(flight: FlightAnalysis, segment: int) -> InertiaResult:
+    """:func:`identify_inertia` of mass segment ``segment`` of the flight's own mass segments, once per flight
+    (the report and the event timeline, which corrects the IMU to the CoM height it fits, share it)."""
+    from .mass import flight_mass, flight_signals
+
+    return flight.cached(("ident.inertia", segment), lambda: identify_inertia(
+        flight.log, flight.params, flight_signals(flight), flight_mass(flight), segment))
 
 
 def _force_sources(log: FlightLog, params: Params, s: FlightSignals) -> FloatArray:

@@ -36,14 +36,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
-from replay.blocks.dob import RotationalDob, TranslationalDob
-from replay.errors import MissingStreamError
-from replay.estimate import INPUT_STREAMS, applied_wrench
+from replay.flight import FlightAnalysis
 from replay.params import Params
-from replay.sanitize import clean_log
 
 FloatArray = NDArray[np.float64]
 BIN_S = 0.05
+REVERT_S = 5.0
+"""s: a mass step that comes back within this is a disturbance (a vertical force at the CoM), not a cargo segment."""
+MIN_SEGMENT_S = 1.0
+"""s: a mass segment shorter than this (or whose mass has no standard error) is merged into a neighbour."""
 T = TypeVar("T")
 
 
@@ -71,26 +72,27 @@ class FlightSignals:
         return out
 
 
-def flight_signals(log: FlightLog, params: Params) -> FlightSignals:
-    """Replay the DOBs over ``log`` (so identification does not depend on what the vehicle happened to log).
+def flight_signals(log: FlightLog | FlightAnalysis, params: Params | None = None) -> FlightSignals:
+    """The signals identification works on, from the flight's one replay (:attr:`replay.flight.FlightAnalysis.replay`:
+    the DOBs of Fig. 3 / Eq. 7 on the flight's own clock), so that identification does not depend on what the
+    vehicle happened to log. ``log``: a flight (with ``params``) or its analysis; built once per flight."""
+    flight = FlightAnalysis.of(log, params)
+    return flight.cached("ident.flight_signals", lambda: _signals(flight))
 
-    The same blocks and applied wrench as :func:`replay.estimate.estimate` (Fig. 3, Eq. 7), without the Eq. (8)
-    wrench, the admittance and the table it also builds: identification needs only the two DOB estimates, and the
-    applied wrench it computes on the way."""
-    log, _ = clean_log(log, INPUT_STREAMS)  # as estimate() does: NaN/inf held (identify() has cleaned and said so)
-    if "imu" not in log or not log["imu"].has("accel_x", "gyro_x"):
-        have = list(log["imu"].channels) if "imu" in log else "no imu stream"
-        raise MissingStreamError(f"{log.metadata.source_file}: needs 'imu' with accel_* and gyro_* (has {have})")
-    imu = log["imu"]
-    t = np.asarray(imu.t_ns)
-    f_imu = imu.columns("accel_x", "accel_y", "accel_z")
-    gyro = imu.columns("gyro_x", "gyro_y", "gyro_z")
-    w, src = applied_wrench(log, params, t)
-    e_f = TranslationalDob.from_params(params).run(TranslationalDob.inputs(f_imu, w[:, :3]))  # Fig. 3(a), Eq. (7)
-    e_t = RotationalDob.from_params(params).run(RotationalDob.inputs(gyro, w[:, 3:]))  # Fig. 3(b)
-    dt = float(np.median(np.diff(t))) * 1e-9 if len(t) > 1 else params.loop.dt
-    return FlightSignals(t, (t - t[0]) * 1e-9, f_imu, gyro, w, np.asarray(e_f, dtype=float),
-                         np.asarray(e_t, dtype=float), src, dt)
+
+def _signals(flight: FlightAnalysis) -> FlightSignals:
+    t = flight.t_ns
+    res = flight.replay
+    w, src = flight.applied
+    e_f = res.columns("dob_fx", "dob_fy", "dob_fz")  # Fig. 3(a), Eq. (7): views of the replay, not copies
+    e_t = res.columns("dob_tx", "dob_ty", "dob_tz")  # Fig. 3(b)
+    return FlightSignals(t, (t - t[0]) * 1e-9, flight.f_imu, flight.gyro, w, e_f, e_t, src, flight.clock.dt_s)
+
+
+def flight_mass(flight: FlightAnalysis) -> MassResult:
+    """:func:`identify_mass` of the flight with the default thresholds, once per flight (identification, the
+    comparison's cargo segments and the review share it)."""
+    return flight.cached("ident.mass", lambda: identify_mass(flight.log, flight.params, flight_signals(flight)))
 
 
 def _bins(x: FloatArray, per_bin: int) -> FloatArray:
@@ -174,6 +176,16 @@ class Segment:
     contact_free_fraction: float = 0.0
 
 
+@dataclass(frozen=True)
+class RevertedStep:
+    """A step of the per-sample mass that came back within :data:`REVERT_S`: ``t_start_s``-``t_end_s`` (s from the
+    first IMU sample) and its size ``delta_kg`` (kg; × g the vertical force, N body FRD, + down)."""
+
+    t_start_s: float
+    t_end_s: float
+    delta_kg: float
+
+
 @dataclass
 class MassResult:
     segments: list[Segment]
@@ -184,6 +196,8 @@ class MassResult:
     bin_t_s: FloatArray
     warnings: list[str]
     handle_arm_dob_m: float | None = None  # from the flight's own signals (= handle_arm_m without truth)
+    reverted: list[RevertedStep] = field(default_factory=list)  # mass steps that came back: disturbances
+    revert_s: float = REVERT_S
 
     def to_json(self) -> dict[str, Any]:
         """``mass_segments``; ``mass_methods``: route -> per segment; ``com_offset_m``: [x, y] of the last segment
@@ -298,11 +312,15 @@ def _significant(y: FloatArray, cps: list[int], min_step: float) -> list[int]:
     return cps
 
 
-def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = None,
+def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: FlightSignals | None = None,
                   contact_force_n: float = 1.5, contact_torque_nm: float = 0.5,
                   min_cargo_kg: float = 0.3) -> MassResult:
     """Mass segments (three routes each), CoM offset per segment, handle arm; see the module docstring."""
-    s = sig or flight_signals(log, params)
+    flight = FlightAnalysis.of(log, params) if sig is None or isinstance(log, FlightAnalysis) else None
+    if flight is not None:
+        log, params = flight.log, flight.params
+    assert isinstance(log, FlightLog) and params is not None
+    s = sig or flight_signals(flight or log, params)
     g = params.vehicle.gravity
     m_bar = params.nominal.mass
     arm0 = params.nominal.handle_arm
@@ -325,44 +343,98 @@ def identify_mass(log: FlightLog, params: Params, sig: FlightSignals | None = No
         lo, hi = max(0, (c - 10) * per_bin), min(n - 1, (c + 10) * per_bin)  # +-0.5 s around the bin boundary
         edges.append(_split_in(m_k, lo, hi))
     edges = sorted(set(edges))
-    segments: list[Segment] = []
+    # a step that comes back within REVERT_S is not cargo but a vertical force the handle's torque does not explain
+    # (a downdraft at the CoM): its segment is merged into its neighbours and kept as a disturbance
+    edges, reverted = _reverting_steps(edges, smooth, per_bin, s.t_s, min_cargo_kg)
     guard = round(0.3 / s.dt)
+    excluded = np.zeros(n, dtype=bool)  # the reverted steps' samples (and a guard) are no segment's mass
+    for r in reverted:
+        lo, hi = np.searchsorted(s.t_s, [r.t_start_s, r.t_end_s])
+        excluded[max(0, lo - guard) : min(n, hi + guard + 1)] = True
     fho_z_all = np.zeros(n)
-    for a, b in itertools.pairwise(edges):
+
+    def segment(a: int, b: int) -> tuple[Segment, FloatArray, str | None]:
+        """The segment [a, b): its mass by the three routes, CoM; the Eq. (8) vertical human force; a warning."""
         inner = np.arange(a + (guard if a else 0), b - (guard if b < n else 0))
         if len(inner) < 10:
             inner = np.arange(a, b)
+        if excluded[inner].any() and (~excluded[inner]).sum() >= 10:
+            inner = inner[~excluded[inner]]
         q, static = _steady(s, inner[quiet[inner]], arm0, contact_force_n, contact_torque_nm)
         if not np.all(np.isfinite(static)):  # no contact-free stretch: the segment's medians (pushes are pulses)
             static = np.median(np.column_stack([s.e_f[inner, :2], s.e_t[inner]]), axis=0)
         ety_static = float(static[3])
         fho_z = -(s.e_t[a:b, 1] - ety_static) / arm0  # Eq. (8) with the static CoM torque removed
-        fho_z_all[a:b] = fho_z
         m_fb, se_fb = _ls(s.f_imu[q].ravel(), s.applied[q, :3].ravel())  # m f = F_p, no contact
         bias = s.e_f[q, 2]
         m_dob = m_bar + float(np.mean(bias)) / g if len(q) else float("nan")  # Eq. (7), Q(0) = 1
         se_dob = float(np.std(bias) / np.sqrt(max(1.0, len(q) * s.dt / 0.1)) / g) if len(q) > 1 else float("nan")
         m_ls, se_ls = _ls(fz[inner], Fz[inner] + fho_z[inner - a])  # m f_z = F_p,z + f_ho,z over all samples
         quiet_s = len(q) * s.dt
+        warning = None
         if quiet_s >= 0.5 and np.isfinite(m_fb):
             m_seg, se_seg = m_fb, se_fb
         else:
             m_seg, se_seg = m_ls, se_ls
-            warnings.append(f"segment {s.t_s[a]:.1f}-{s.t_s[b - 1]:.1f} s: only {quiet_s:.2f} s without contact; "
-                            f"its mass comes from the vertical least squares (Eq. 8 torque-based human force)")
+            warning = (f"segment {s.t_s[a]:.1f}-{s.t_s[b - 1]:.1f} s: only {quiet_s:.2f} s without contact; its "
+                       f"mass comes from the vertical least squares (Eq. 8 torque-based human force)")
         # CoM offset from the static torque in level hover (p_c x F_p with F_p = -m g e_z):
         # e_t,x = m g y_c, e_t,y = -m g x_c
         etx_static = float(static[2])
         com = [-ety_static / (m_seg * g), etx_static / (m_seg * g)]
-        segments.append(Segment(float(s.t_s[a]), float(s.t_s[b - 1]), m_seg, se_seg,
-                                {"force_balance": {"mass_kg": m_fb, "mass_std_kg": se_fb},
-                                 "dob_bias": {"mass_kg": m_dob, "mass_std_kg": se_dob},
-                                 "vertical_ls": {"mass_kg": m_ls, "mass_std_kg": se_ls}},
-                                com, float(len(q) / max(1, len(inner)))))
+        seg = Segment(float(s.t_s[a]), float(s.t_s[b - 1]), m_seg, se_seg,
+                      {"force_balance": {"mass_kg": m_fb, "mass_std_kg": se_fb},
+                       "dob_bias": {"mass_kg": m_dob, "mass_std_kg": se_dob},
+                       "vertical_ls": {"mass_kg": m_ls, "mass_std_kg": se_ls}},
+                      com, float(len(q) / max(1, len(inner))))
+        return seg, fho_z, warning
+
+    while True:  # a segment too short to estimate a mass with its std is not a segment: merged into a neighbour
+        parts = [segment(a, b) for a, b in itertools.pairwise(edges)]
+        short = [k for k, (seg, _, _) in enumerate(parts) if len(parts) > 1 and (
+            seg.t_end_s - seg.t_start_s < MIN_SEGMENT_S or not np.isfinite(seg.mass_std_kg))]
+        if not short:
+            break
+        k = short[0]
+        here = parts[k][0].mass_kg
+        left = abs(parts[k - 1][0].mass_kg - here) if k > 0 else np.inf
+        right = abs(parts[k + 1][0].mass_kg - here) if k + 1 < len(parts) else np.inf
+        edges.pop(k if left <= right else k + 1)  # the boundary to the closer neighbour (NaN: the right one)
+    segments = [seg for seg, _, _ in parts]
+    warnings += [w for _, _, w in parts if w]
+    for (a, b), (_, fho_z, _) in zip(itertools.pairwise(edges), parts, strict=True):
+        fho_z_all[a:b] = fho_z
     with np.errstate(divide="ignore", invalid="ignore"):
         rls = rls_mass(fz, Fz + fho_z_all, lam=1.0 - s.dt / 1.0, m0=m_bar)
     arm, arm_src, arm_dob = handle_arm(log, s, segments, params)
-    return MassResult(segments, arm, arm_src, rls, mb, tb, warnings, arm_dob)
+    return MassResult(segments, arm, arm_src, rls, mb, tb, warnings, arm_dob, reverted)
+
+
+def _reverting_steps(edges: list[int], smooth: FloatArray, per_bin: int, t_s: FloatArray,
+                     min_step: float) -> tuple[list[int], list[RevertedStep]]:
+    """``edges`` (sample indices, 0 … N) without the segments shorter than :data:`REVERT_S` whose neighbours agree
+    (a step of at least ``min_step`` kg that came back), and those steps. Levels: the median of ``smooth`` (the
+    1 s running median of the 50 ms per-sample-mass bins, ``per_bin`` samples each) over each segment."""
+    edges = list(edges)
+    found: list[RevertedStep] = []
+
+    def level(a: int, b: int) -> float:
+        part = smooth[a // per_bin : max(a // per_bin + 1, b // per_bin)]
+        return float(np.median(part)) if len(part) else float("nan")
+
+    changed = True
+    while changed and len(edges) > 3:
+        changed = False
+        lv = [level(a, b) for a, b in itertools.pairwise(edges)]
+        for k in range(1, len(lv) - 1):
+            a, b = edges[k], edges[k + 1]
+            if (t_s[b - 1] - t_s[a] < REVERT_S and abs(lv[k - 1] - lv[k + 1]) < min_step
+                    and abs(lv[k] - 0.5 * (lv[k - 1] + lv[k + 1])) >= min_step):
+                found.append(RevertedStep(float(t_s[a]), float(t_s[b - 1]), lv[k] - 0.5 * (lv[k - 1] + lv[k + 1])))
+                del edges[k : k + 2]
+                changed = True
+                break
+    return edges, sorted(found, key=lambda r: r.t_start_s)
 
 
 def _split_in(y: FloatArray, lo: int, hi: int) -> int:

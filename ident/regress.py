@@ -281,10 +281,13 @@ def _reason(err: BaseException, path: Path) -> str:
 def flight_figures(log: FlightLog, params: Params, path: Path | None = None) -> FlightFigures:
     """Replay, identify and compare ``log``; every figure. A stage that cannot run on the flight (a missing
     stream, too little data) is put in ``unavailable`` with its reason and contributes only its ``available`` flag."""
-    from ident.cli import identify
-    from ident.compare import compare_flight, jsonable
+    from ident.compare import compare_flight
+    from ident.report import identify_flight
+    from palletrone_logs.clikit import jsonable
     from replay.estimate import estimate
+    from replay.flight import FlightAnalysis
 
+    flight = FlightAnalysis(log, params)  # analysed once: the replay, identification and comparison share it
     where = path if path is not None else Path(log.metadata.source_file or "flight")
     out: dict[str, Figure] = {}
     unavailable: dict[str, str] = {}
@@ -292,21 +295,21 @@ def flight_figures(log: FlightLog, params: Params, path: Path | None = None) -> 
     onboard = ("replay vs on-board: the log carries onboard_estimate, but the replay could not run"
                if "onboard_estimate" in log else "replay vs on-board: the log has no onboard_estimate (and no replay)")
     try:
-        res = estimate(log, params)
+        res = estimate(flight)
     except _STAGE_ERRORS as err:
         unavailable["replay"] = _reason(err, where)
     else:
         onboard = _replay_figures(res, out)
     out["replay.available"] = Figure.of("replay" not in unavailable, "flag")
     try:
-        rep = jsonable(identify(log, params))
+        rep = jsonable(identify_flight(flight).to_json())
     except _STAGE_ERRORS as err:
         unavailable["ident"] = _reason(err, where)
     else:
         _ident_figures(rep, out)
     out["ident.available"] = Figure.of("ident" not in unavailable, "flag")
     try:
-        cmp_rep = jsonable(compare_flight(log, params).report)
+        cmp_rep = jsonable(compare_flight(flight, None).summary.to_json())
     except _STAGE_ERRORS as err:
         unavailable["compare"] = _reason(err, where)
     else:

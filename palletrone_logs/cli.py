@@ -13,7 +13,6 @@ Without LOG, ``info`` and ``validate`` use the bundled default flight.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -129,11 +128,11 @@ def handle(args: argparse.Namespace) -> int:
         check_output(args.output, inputs=[path, args.topics])
     log = load(path, args.topics)
     if args.command == "info":
-        print(json.dumps(info_dict(log), indent=2) if args.json else format_info(log))
+        print(clikit.dumps(info_dict(log)) if args.json else format_info(log))
         return clikit.EXIT_OK
     if args.command == "validate":
         rep = quality_report(log)
-        print(json.dumps(rep.to_dict(), indent=2) if args.json else format_validate(rep))
+        print(clikit.dumps(rep.to_dict()) if args.json else format_validate(rep))
         return clikit.EXIT_FAIL if (args.strict and not rep.ok) else clikit.EXIT_OK
     if args.command == "convert":
         from .writers import write

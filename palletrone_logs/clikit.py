@@ -1,21 +1,51 @@
-"""What every console script of the project shares: error handling and ``--debug``.
+"""What every console script of the project shares: error handling, ``--debug``, and strict JSON.
 
 A user sees one line naming the file and the problem, never a traceback, unless ``--debug`` is given.
 Exit status: 0 success, 1 a check failed (e.g. a regression), 2 unusable input or bad usage, 130 interrupted.
+Every ``--json`` output goes through :func:`jsonable` (the one place that makes values JSON-safe): NaN and ±inf are
+``null``, numpy scalars and arrays Python numbers and lists, so the output is strict JSON (RFC 8259).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import traceback
 from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
 
 from .errors import PalletroneError
 
 EXIT_OK = 0
 EXIT_FAIL = 1
 EXIT_INPUT = 2
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` (dicts, lists, tuples, numbers, numpy scalars and arrays, strings, ``None``) as strict JSON values: NaN
+    and ±inf become ``None``, numpy scalars Python ``bool`` / ``int`` / ``float``, arrays and tuples lists, dict keys
+    strings; anything else is returned as it is (``json.dumps`` then says what it cannot write)."""
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, bool | np.bool_):  # before int: a bool is an int
+        return bool(obj)
+    if isinstance(obj, int | np.integer):
+        return int(obj)
+    if isinstance(obj, float | np.floating):
+        return float(obj) if np.isfinite(obj) else None
+    return obj
+
+
+def dumps(obj: Any) -> str:
+    """What a ``--json`` option prints: :func:`jsonable` of ``obj``, indented by 2, strict (no NaN, no inf)."""
+    return json.dumps(jsonable(obj), indent=2, allow_nan=False)
 
 
 def add_debug(parser: argparse.ArgumentParser) -> None:

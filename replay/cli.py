@@ -17,14 +17,11 @@ and the check, exit 2) unless ``--ignore-quality`` (then the failed checks are w
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from palletrone_logs import clikit, load
 from palletrone_logs.errors import OutputError
@@ -191,7 +188,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
         print(f"wrote {target}: {len(res.table)} rows ({', '.join(res.table.columns)})",
               file=sys.stderr if args.json else sys.stdout)
     if args.json:
-        print(json.dumps(summary(res), indent=2))
+        print(clikit.dumps(summary(res)))
     elif not args.output:
         print(format_estimate(path, res))
     return clikit.EXIT_OK
@@ -233,24 +230,9 @@ def cmd_whatif(args: argparse.Namespace) -> int:
     if args.output:
         res.write(Path(args.output), inputs=inputs)
         print(f"wrote {args.output}", file=sys.stderr if args.json else sys.stdout)
-    print(json.dumps(res.report, indent=2) if args.json else
+    print(clikit.dumps(res.report) if args.json else
           "\n".join([res.format(), *(f"  warning: {w}" for w in res.report.get("warnings", []))]))
     return clikit.EXIT_OK
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, float | np.floating):
-        f = float(obj)
-        return f if np.isfinite(f) else (None if np.isnan(f) else ("inf" if f > 0 else "-inf"))
-    if isinstance(obj, np.integer | np.bool_):
-        return obj.item()
-    return obj
 
 
 def cmd_analyze(args: argparse.Namespace) -> int:
@@ -261,7 +243,7 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     paths = plot_figure5(res, args.plots) if args.plots else []
     if args.json:
         slim = {k: v for k, v in res.items() if k != "bode"}
-        print(json.dumps(_jsonable(slim), indent=2))
+        print(clikit.dumps(slim))
     else:
         sg = res["small_gain"]
         print(f"profile {params.profile}: horizontal loop, m_bar = {params.nominal.mass} kg, "

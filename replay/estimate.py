@@ -10,14 +10,16 @@ The applied wrench comes from, in order of preference:
   delayed by one sample as the on-board DOB sees it, the first sample being :func:`nominal_applied_wrench`;
 * ``actuators`` (measured ``thrust_*``, ``servo_*``): through the forward allocation, at the same sample.
 
-Both are resampled onto the IMU's stamps by zero-order hold when their stamps differ. The admittance is rotated by
-the yaw of ``pose`` (held onto the IMU stamps; 0 without pose) and starts from the first ``reference`` sample (else
-the first pose, else the origin).
+Both are resampled onto the IMU's stamps by zero-order hold when their stamps differ. Every block is discretized at
+the flight's own rate, not the profile's ``loop.rate_hz`` (:mod:`replay.flight`: the clock rule, the one cleaning).
+The admittance is rotated by the yaw of ``pose`` (held onto the IMU stamps; 0 without pose) and starts from the
+first ``reference`` sample (else the first pose, else the origin).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -26,14 +28,13 @@ from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
 from palletrone_logs.frames import quat_to_yaw
-from palletrone_logs.model import Stream
 from replay.blocks.admittance import AdmittanceBlock
 from replay.blocks.allocation import Allocator
 from replay.blocks.dob import RotationalDob, TranslationalDob
 from replay.blocks.wrench import phri_wrench
 from replay.errors import MissingStreamError
+from replay.flight import FlightAnalysis
 from replay.params import Params
-from replay.sanitize import clean_log
 from replay.sim import nominal_applied_wrench
 
 FloatArray = NDArray[np.float64]
@@ -43,8 +44,8 @@ REF_CHANNELS = ("ref_x", "ref_y", "ref_z", "ref_yaw")
 COLUMNS = ("t_ns", *DOB_CHANNELS, *HUMAN_CHANNELS, *REF_CHANNELS)
 BLOCK_ROWS = 8192  # samples per piece of the replay (measured: 8192 -> 0.28 s, 32768 -> 0.31 s, whole -> 0.37 s)
 INPUT_STREAMS = ("imu", "wrench_cmd", "actuators", "pose")
-"""What the replay reads; their NaN/inf samples are held at the last finite value, with a warning
-(:func:`replay.sanitize.clean_log`)."""
+"""What the replay reads (cleaned once by :func:`replay.flight.clean`: NaN/inf held, stamps not later than an earlier
+one dropped, each with a warning)."""
 
 
 @dataclass
@@ -57,6 +58,16 @@ class EstimateResult:
     wrench_source: str
     deviation: dict[str, dict[str, float]] = field(default_factory=dict)
     warnings: list[str] = field(default_factory=list)
+    values: FloatArray | None = field(default=None, repr=False)  # (N, 14) the table's columns after t_ns (read-only)
+    seconds: float = 0.0  # wall time of the replay (the applied wrench included)
+
+    def columns(self, *names: str) -> FloatArray:
+        """Replayed channels ``names`` (of :data:`COLUMNS` after ``t_ns``) as an (N, k) array: a view of the table's
+        own block when they are adjacent (no copy), else a copy."""
+        idx = [COLUMNS.index(n) - 1 for n in names]
+        if self.values is not None and idx == list(range(idx[0], idx[0] + len(idx))):
+            return self.values[:, idx[0] : idx[0] + len(idx)]
+        return np.asarray(self.table[list(names)].to_numpy(dtype=float))
 
     @property
     def max_rel_deviation(self) -> float | None:
@@ -102,33 +113,28 @@ def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tupl
                              f"know the applied wrench; the log has {list(log)}")
 
 
-def _imu(log: FlightLog) -> Stream:
-    if "imu" not in log or not log["imu"].has("accel_x", "gyro_x"):
-        have = list(log["imu"].channels) if "imu" in log else "no imu stream"
-        raise MissingStreamError(f"{log.metadata.source_file}: needs 'imu' with accel_* and gyro_* (has {have})")
-    return log["imu"]
+def estimate(log: FlightLog | FlightAnalysis, params: Params | None = None, *,
+             compare: bool = True) -> EstimateResult:
+    """Recompute the DOB estimates, the Eq. (8) wrench and the admittance reference over ``log``, on the flight's own
+    clock (:mod:`replay.flight`: the filters discretized at the rate the IMU was recorded at).
 
-
-def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> EstimateResult:
-    """Recompute the DOB estimates, the Eq. (8) wrench and the admittance reference over ``log``.
-
-    ``compare``: also compute the deviation from the log's own ``onboard_estimate`` / ``reference``.
+    ``log``: a loaded flight (with ``params``, the profile), or a :class:`~replay.flight.FlightAnalysis` (whose replay
+    is then computed once and shared). ``compare``: also compute the deviation from the log's own
+    ``onboard_estimate`` / ``reference``.
     """
-    log, warnings = clean_log(log, INPUT_STREAMS)  # a NaN would poison every later filter output
-    imu = _imu(log)
-    t = np.asarray(imu.t_ns)
-    if len(t) > 1 and not bool(np.all(np.diff(t) > 0)):
-        warnings.append("imu stamps are not strictly increasing; the filters run in file order")
-    if len(t) > 2:
-        dt = np.diff(t)
-        step = float(np.median(dt))
-        gaps = np.flatnonzero(np.abs(dt) > 10 * step) if step > 0 else np.array([], dtype=np.int64)
-        if gaps.size:
-            worst = int(gaps[np.argmax(np.abs(dt[gaps]))])
-            warnings.append(f"imu: {gaps.size} gap(s) or clock jump(s) of more than 10 sample periods (the largest "
-                            f"{dt[worst] * 1e-9:+.3f} s, {(int(t[worst]) - int(t[0])) * 1e-9:.3f} s after the start); "
-                            f"the filters step through them as one sample")
-    w, source = applied_wrench(log, params, t)
+    res = FlightAnalysis.of(log, params).replay  # once per flight
+    return res if compare else replace(res, deviation={})
+
+
+def replay_flight(flight: FlightAnalysis, *, compare: bool = True) -> EstimateResult:
+    """The replay itself (see :func:`estimate`); :attr:`FlightAnalysis.replay` calls it once per flight."""
+    t0 = time.perf_counter()
+    log = flight.log
+    warnings = list(flight.warnings)
+    imu = flight.imu
+    t = flight.t_ns
+    params = flight.params
+    w, source = flight.applied
     if "pose" in log and log["pose"].has("qw"):
         pose = log["pose"]
         yaw = hold(np.asarray(pose.t_ns), quat_to_yaw(pose.columns("qw", "qx", "qy", "qz"))[:, None], t)[:, 0]
@@ -151,9 +157,10 @@ def estimate(log: FlightLog, params: Params, *, compare: bool = True) -> Estimat
         w_hat = phri_wrench(e_f, e_t, params.nominal.handle_arm)  # Eq. (8)
         y, z_a = adm.run_with_state(np.column_stack([w_hat, yaw[a:b]]), z_a)  # Eq. (5)-(6)
         out[a:b, 0:3], out[a:b, 3:6], out[a:b, 6:10], out[a:b, 10:14] = e_f, e_t, w_hat, y[:, :4]
+    out.flags.writeable = False  # shared by every analysis of the flight (views of it, not copies)
     table = pd.DataFrame(out, columns=list(COLUMNS[1:]), copy=False)  # wraps ``out`` (no copy of 67 MB)
     table.insert(0, "t_ns", t)
-    result = EstimateResult(table, source, warnings=warnings)
+    result = EstimateResult(table, source, warnings=warnings, values=out, seconds=time.perf_counter() - t0)
     if compare:
         result.deviation = deviation(log, table)
     return result

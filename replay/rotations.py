@@ -23,7 +23,8 @@ FloatArray = NDArray[np.float64]
 
 def wrap_angle(a: ArrayLike) -> FloatArray:
     """Wrap angles (rad) to [-pi, pi)."""
-    return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    out: FloatArray = (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi
+    return out
 
 
 def matrix_from_quat(q: ArrayLike) -> FloatArray:

@@ -44,7 +44,8 @@ def pulse(t: FloatArray, start: float, end: float, ramp: float = 0.3) -> FloatAr
     t = np.asarray(t, dtype=float)
     up = np.clip((t - start) / ramp, 0.0, 1.0)
     down = np.clip((end - t) / ramp, 0.0, 1.0)
-    return 0.5 * (1 - np.cos(np.pi * np.minimum(up, down)))
+    out: FloatArray = 0.5 * (1 - np.cos(np.pi * np.minimum(up, down)))
+    return out
 
 
 @dataclass(frozen=True)

@@ -234,9 +234,12 @@ def test_absurd_inertia_from_thrust_in_grams_is_null(tmp_path: Path, capsys: pyt
     # J_xx of the bare vehicle came out 58 kg·m² for 0.458 (the other axes, and the cargo segment without the truth's
     # human torque, are not identifiable): no J is a number
     assert all(inr["J_diag"] == [None, None, None] for inr in rep["inertia_by_segment"])
-    assert rep["inertia_by_segment"][0]["implausible"][0] is True
+    # J_xx is withheld as implausible, or (fitted on less than ident.inertia.MIN_FIT_S of contact-free samples: issue
+    # 13's rule) not identifiable in the first place; either way a warning says which
+    assert not rep["inertia_by_segment"][0]["identifiable"][0]
     n = sum(sum(inr["implausible"]) for inr in rep["inertia_by_segment"])
-    assert sum("inertia" in w and "implausible" in w for w in rep["warnings"]) == n >= 1
+    assert sum("inertia" in w and "implausible" in w for w in rep["warnings"]) == n
+    assert any("J_xx (segment 0)" in w for w in rep["warnings"])
 
 
 def test_compare_refuses_unless_told(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -10,6 +10,7 @@ estimators of a comparison still run.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -18,7 +19,8 @@ from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
 from replay.errors import MissingStreamError, ReplayError
-from replay.estimate import applied_wrench, hold
+from replay.estimate import hold
+from replay.flight import FlightAnalysis
 from replay.params import Params
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
@@ -61,11 +63,11 @@ class FlightInputs:
     cut-offs that set the DOB-bandwidth tunings) and the sensor noise levels of the profile.
     """
 
-    def __init__(self, log: FlightLog, params: Params) -> None:
-        self.log = log
-        self.params = params
-        src = log.metadata.source_file if log.metadata is not None else "log"
-        self.source = src or "log"
+    def __init__(self, log: FlightLog | FlightAnalysis, params: Params | None = None) -> None:
+        self.flight = FlightAnalysis.of(log, params)  # the flight's one cleaning, clock, applied wrench and replay
+        self.log = self.flight.log
+        self.params = self.flight.params  # at the flight's own rate
+        self.source = self.flight.source
 
     # -- required by every estimator ------------------------------------------------------------------------------
     @cached_property
@@ -77,15 +79,14 @@ class FlightInputs:
         if not imu.has("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"):
             raise MissingStreamError(f"{self.source}: stream 'imu' needs accel_x..z and gyro_x..z; it has "
                                      f"{list(imu.channels)}")
-        f = imu.columns("accel_x", "accel_y", "accel_z")
-        g = imu.columns("gyro_x", "gyro_y", "gyro_z")
+        f, g = self.flight.f_imu, self.flight.gyro
         if len(f) < 2:
             raise MissingStreamError(f"{self.source}: stream 'imu' has {len(f)} sample(s); the estimators need >= 2")
         for name, x in (("accel", f), ("gyro", g)):
             if not np.all(np.isfinite(x)):
                 raise MissingStreamError(f"{self.source}: stream 'imu' has non-finite {name}_* samples (unmapped or "
                                          f"missing channels)")
-        return np.asarray(imu.t_ns), f, g
+        return self.flight.t_ns, f, g
 
     @property
     def t_ns(self) -> NDArray[np.int64]:
@@ -105,14 +106,14 @@ class FlightInputs:
     def n(self) -> int:
         return len(self.t_ns)
 
-    @cached_property
+    @property
     def dt(self) -> float:
-        """s, the median IMU sample interval."""
-        return float(np.median(np.diff(self.t_ns))) * 1e-9
+        """s, the flight's sample interval (:attr:`replay.flight.FlightAnalysis.clock`: the mean IMU interval)."""
+        return self.flight.clock.dt_s
 
-    @cached_property
+    @property
     def _applied(self) -> tuple[FloatArray, str]:
-        return applied_wrench(self.log, self.params, self.t_ns)
+        return self.flight.applied
 
     @property
     def applied(self) -> FloatArray:
@@ -151,41 +152,40 @@ class FlightInputs:
         return self._pose[2]
 
     @cached_property
-    def rotation(self) -> FloatArray:
-        """(N, 3, 3) G_R_B (body FRD -> world NED) from the held pose quaternion."""
-        return matrix_from_quat(self._pose[1])
+    def rotation(self) -> Rotations:
+        """G_R_B (body FRD -> world NED) of the held pose quaternion at each IMU stamp: (N, 3, 3) matrices made a
+        piece at a time (:class:`Rotations`), not held for the whole flight (43 MB for 10 minutes at 1 kHz)."""
+        return Rotations(self._pose[1])
 
     @cached_property
     def euler(self) -> FloatArray:
         """(N, 3) rad, ZYX roll, pitch, yaw of the held pose, yaw unwrapped."""
-        e = euler_from_matrix(self.rotation)
+        e = np.empty((self.n, 3))
+        for a, b, R in self.rotation.pieces():
+            e[a:b] = euler_from_matrix(R)
         e[:, 2] = np.unwrap(e[:, 2])
         return e
 
     @cached_property
-    def _velocity(self) -> tuple[FloatArray, float]:
-        log = self.log
-        if "velocity" not in log or not log["velocity"].has("vx", "vy", "vz") or len(log["velocity"]) < 2:
-            raise MissingStreamError(f"{self.source}: needs stream 'velocity' (vx, vy, vz) for this estimator's "
-                                     f"model; the log has {list(log)}")
-        v = log["velocity"]
-        vt = np.asarray(v.t_ns)
-        rate = 1e9 / float(np.median(np.diff(vt)))
-        return hold(vt, v.columns("vx", "vy", "vz"), self.t_ns), rate
-
-    @property
     def velocity(self) -> FloatArray:
-        """(N, 3) m/s, world NED, the last velocity sample at each IMU stamp."""
-        return self._velocity[0]
+        """(N, 3) m/s, world NED, the last velocity sample at each IMU stamp: the logged ``velocity``, or the one
+        derived from the pose when the log has none (:attr:`replay.flight.FlightAnalysis.velocity`)."""
+        v = self.flight.velocity
+        return hold(v.t_ns, v.v, self.t_ns)
 
     @property
     def velocity_rate_hz(self) -> float:
-        return self._velocity[1]
+        return self.flight.velocity.rate_hz
 
-    @cached_property
+    @property
+    def velocity_source(self) -> str:
+        """``"velocity"`` or ``"derived from pose …"``."""
+        return self.flight.velocity.source
+
+    @property
     def velocity_samples(self) -> FloatArray:
-        """(M, 3) m/s, world NED: the velocity stream's own samples (for its noise level)."""
-        return self.log["velocity"].columns("vx", "vy", "vz")
+        """(M, 3) m/s, world NED: the velocity's own samples (for its noise level)."""
+        return self.flight.velocity.v
 
     # -- nominal model ------------------------------------------------------------------------------------------------
     @property
@@ -227,13 +227,45 @@ class FlightInputs:
         return np.array([r.roll.cutoff, r.pitch.cutoff, r.yaw.cutoff])
 
 
-def to_body(rotation: FloatArray, v_world: FloatArray) -> FloatArray:
-    """``R^T v``: (N, 3, 3) G_R_B and (N, 3) world NED vectors -> (N, 3) body FRD."""
-    out: FloatArray = np.einsum("nji,nj->ni", rotation, v_world)
-    return out
+PIECE = 1 << 16  # samples per piece of the rotations (a few MB of matrices at a time)
 
 
-def to_world(rotation: FloatArray, v_body: FloatArray) -> FloatArray:
-    """``R v``: (N, 3, 3) G_R_B and (N, 3) body FRD vectors -> (N, 3) world NED."""
-    out: FloatArray = np.einsum("nij,nj->ni", rotation, v_body)
+class Rotations:
+    """G_R_B (body FRD -> world NED) of ``q`` (N, 4) unit quaternions ``qw qx qy qz``, as (3, 3) matrices made on
+    demand: ``R[k]`` (3, 3), ``R[a:b]`` (b - a, 3, 3), :meth:`pieces` for the whole flight piece by piece."""
+
+    def __init__(self, q: FloatArray) -> None:
+        self.q = q
+
+    def __len__(self) -> int:
+        return len(self.q)
+
+    def __getitem__(self, idx: int | slice) -> FloatArray:
+        return matrix_from_quat(self.q[idx])
+
+    def pieces(self) -> Iterator[tuple[int, int, FloatArray]]:
+        """``(a, b, R[a:b])`` over the flight, :data:`PIECE` samples each."""
+        for a in range(0, len(self.q), PIECE):
+            b = min(len(self.q), a + PIECE)
+            yield a, b, matrix_from_quat(self.q[a:b])
+
+
+def _rotate(rotation: FloatArray | Rotations, v: FloatArray, spec: str) -> FloatArray:
+    if not isinstance(rotation, Rotations):
+        out: FloatArray = np.einsum(spec, rotation, v)
+        return out
+    res = np.empty((len(v), 3))
+    for a, b, R in rotation.pieces():
+        res[a:b] = np.einsum(spec, R, v[a:b])
+    return res
+
+
+def to_body(rotation: FloatArray | Rotations, v_world: FloatArray) -> FloatArray:
+    """``R^T v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) world NED vectors -> (N, 3) body FRD."""
+    return _rotate(rotation, v_world, "nji,nj->ni")
+
+
+def to_world(rotation: FloatArray | Rotations, v_body: FloatArray) -> FloatArray:
+    """``R v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) body FRD vectors -> (N, 3) world NED."""
+    out: FloatArray = _rotate(rotation, v_body, "nij,nj->ni")
     return out

@@ -30,6 +30,11 @@ KF's DOB-bandwidth tunings (``ident.estimators.kf``) —, small process noise on
 Engines: ``filterpy`` (``UnscentedKalmanFilter`` stepped per sample, the reference) and ``numba`` (the same
 algorithm as a compiled loop: sigma points from the Cholesky factor, the prediction's sigma points redrawn from the
 predicted mean and covariance as filterpy 2.0 does, one joint update per sample). The model functions are shared.
+The compiled loop sums the unscented transform pair by pair of sigma points and uses the model's structure
+(:data:`FX_CURVED`, :data:`Z_STATE`): the terms that are zero there are skipped, the measurement rows that are states
+read the predicted covariance, the gain comes through the Cholesky factor of S (``P -= Y Yᵀ``) — the same filter to
+rounding (``tests/ident/test_ukf_speed_equivalence.py``; ``benchmarks/bench_ukf.py`` times it against the loop it
+replaced).
 """
 
 from __future__ import annotations
@@ -52,14 +57,24 @@ DM_STEP_STD = 1e-2  # kg per step: the Δm random walk (0.32 kg/√s)
 DM_PRIOR_STD = 0.3  # kg: the sigma points spread it by sqrt(n), which must keep m̄ + Δm > 0
 
 
-@njit(cache=True, fastmath=True, inline="always")
+# fast math but for NaN and inf, which stay observable: a NaN covariance (a division by zero in the model) is reported
+_FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# The model's structure the compiled loop builds on (tests/ident/test_ukf_speed_equivalence.py checks it against
+# _fx_into and _hx_into):
+ANGLES = 6  # x[6:9] = (φ, θ, ψ): the only states the models take cosines and sines of
+FX_CURVED = (3, 12)  # fx rows 3-11 (v: R F_p / m, Euler rates E⁻¹ ω, ω × J̄ω) are the only ones not affine in x
+Z_STATE = np.array([9, 10, 11, 0, 1, 2, 6, 7, 8])  # hx rows 3-11 are these states themselves: ω, p, (φ, θ, ψ)
+Z_ANGLES = 9  # hx rows 9-11 are the angles: their residuals are wrapped to [-π, π)
+
+
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _trig(x: FloatArray, out: FloatArray) -> None:  # pragma: no cover - jit
     """cos φ, sin φ, cos θ, sin θ, cos ψ, sin ψ of the state's Euler angles into ``out`` (6,)."""
     out[0], out[1], out[2], out[3] = np.cos(x[6]), np.sin(x[6]), np.cos(x[7]), np.sin(x[7])
     out[4], out[5] = np.cos(x[8]), np.sin(x[8])
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _rot(c: FloatArray) -> tuple[float, float, float, float, float, float, float, float, float, float, float, float,
                                  float, float]:  # pragma: no cover - jit
     """G_R_B = Rz(ψ) Ry(θ) Rx(φ) (as ``replay.rotations.matrix_from_euler``) from :func:`_trig`'s ``c``, row by
@@ -70,7 +85,8 @@ def _rot(c: FloatArray) -> tuple[float, float, float, float, float, float, float
             -st, ct * sf, ct * cf, cf, sf, ct, st, 0.0)
 
 
-@njit(cache=True, fastmath=True)
+# inlined where they are called: the compiled loop evaluates them 74 times per sample
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _fx_into(x: FloatArray, c: FloatArray, dt: float, u: FloatArray, m_bar: float, J: FloatArray, r_h: FloatArray,
              g: float, augmented: bool, out: FloatArray) -> None:  # pragma: no cover - jit
     r00, r01, r02, r10, r11, r12, r20, r21, r22, cf, sf, ct, st, _ = _rot(c)
@@ -111,7 +127,7 @@ def fx(x: FloatArray, dt: float, u: FloatArray, m_bar: float, J: FloatArray, r_h
     return out
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _hx_into(x: FloatArray, c: FloatArray, u: FloatArray, m_bar: float, augmented: bool, with_pose: bool,
              z: FloatArray) -> None:  # pragma: no cover - jit
     r00, r01, r02, r10, r11, r12, r20, r21, r22, _, _, _, _, _ = _rot(c)
@@ -119,12 +135,8 @@ def _hx_into(x: FloatArray, c: FloatArray, u: FloatArray, m_bar: float, augmente
     z[0] = (u[0] + r00 * x[12] + r10 * x[13] + r20 * x[14]) / m  # f_imu = (F_p + Rᵀ F_e) / m
     z[1] = (u[1] + r01 * x[12] + r11 * x[13] + r21 * x[14]) / m
     z[2] = (u[2] + r02 * x[12] + r12 * x[13] + r22 * x[14]) / m
-    for i in range(3):
-        z[3 + i] = x[9 + i]
-    if with_pose:
-        for i in range(3):
-            z[6 + i] = x[i]
-            z[9 + i] = x[6 + i]
+    for j in range(3, 12 if with_pose else 6):
+        z[j] = x[Z_STATE[j - 3]]  # ω, and with the pose p, (φ, θ, ψ)
 
 
 @njit(cache=True)
@@ -160,165 +172,242 @@ def weights(n: int) -> tuple[FloatArray, FloatArray, float]:
     return Wm, Wc, lam
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=_FASTMATH, boundscheck=False, error_model="numpy")
 def _chol(A: FloatArray, n: int, L: FloatArray) -> None:  # pragma: no cover - jit
-    """Lower Cholesky factor of A[:n, :n] into L[:n, :n] (A = L Lᵀ)."""
+    """Lower Cholesky factor of A[:n, :n] into L[:n, :n] (A = L Lᵀ, zeros above the diagonal), column by column."""
     for j in range(n):
+        Lj = L[j]
         d = A[j, j]
         for k in range(j):
-            d -= L[j, k] * L[j, k]
-        if d <= 0.0:
-            raise ValueError("UKF covariance lost positive definiteness")
+            d -= Lj[k] * Lj[k]
+        if not d > 0.0:  # NaN too (a division by zero in the model)
+            raise EstimatorError("UKF covariance lost positive definiteness")
         ljj = np.sqrt(d)
-        L[j, j] = ljj
-        for i in range(j + 1, n):
+        Lj[j] = ljj
+        inv = 1.0 / ljj
+        i = j + 1
+        while i + 1 < n:  # L[i, j] = (A[i, j] - L[i, :j] · L[j, :j]) / L[j, j], two rows sharing the loads of row j
+            L0, L1 = L[i], L[i + 1]
+            v0, v1 = A[i, j], A[i + 1, j]
+            for k in range(j):
+                v0 -= L0[k] * Lj[k]
+                v1 -= L1[k] * Lj[k]
+            L0[j], L1[j] = v0 * inv, v1 * inv
+            i += 2
+        if i < n:
+            Li = L[i]
             v = A[i, j]
             for k in range(j):
-                v -= L[i, k] * L[j, k]
-            L[i, j] = v / ljj
-        for i in range(j):
-            L[i, j] = 0.0
+                v -= Li[k] * Lj[k]
+            Li[j] = v * inv
+        for i in range(j + 1, n):
+            Lj[i] = 0.0
 
 
-@njit(cache=True, fastmath=True)
-def _sigmas_into(x: FloatArray, P: FloatArray, scale: float, L: FloatArray, s: FloatArray) -> None:  # pragma: no cover
-    """Sigma points x, x ± sqrt(n + λ) columns of chol(P) (filterpy's upper factor's rows)."""
-    n = x.shape[0]
-    _chol(P, n, L)
-    for i in range(n):
-        s[0, i] = x[i]
-    for k in range(n):
-        for i in range(n):
-            d = scale * L[i, k]
-            s[k + 1, i] = x[i] + d
-            s[n + k + 1, i] = x[i] - d
+@njit(cache=True, fastmath=_FASTMATH, boundscheck=False, error_model="numpy", inline="always")
+def _sigma_pair(x: FloatArray, L: FloatArray, r: int, scale: float, c0: FloatArray, sp: FloatArray, sm: FloatArray,
+                cp: FloatArray, cm: FloatArray) -> None:  # pragma: no cover - jit
+    """Sigma points x ± scale L[:, r] into ``sp``, ``sm`` and their angles' cos/sin (as :func:`_trig`) into ``cp``,
+    ``cm``, from the mean's ``c0`` by the angle-sum formulas (the mean's own when column r leaves them alone)."""
+    for i in range(x.shape[0]):
+        d = scale * L[i, r]
+        sp[i] = x[i] + d
+        sm[i] = x[i] - d
+    for j in range(3):
+        d = scale * L[ANGLES + j, r]
+        ca, sa = c0[2 * j], c0[2 * j + 1]
+        if d == 0.0:
+            cp[2 * j], cp[2 * j + 1], cm[2 * j], cm[2 * j + 1] = ca, sa, ca, sa
+        else:  # cos(a ± d) = cos a cos d ∓ sin a sin d, sin(a ± d) = sin a cos d ± cos a sin d
+            cd, sd = np.cos(d), np.sin(d)
+            cp[2 * j], cp[2 * j + 1] = ca * cd - sa * sd, sa * cd + ca * sd
+            cm[2 * j], cm[2 * j + 1] = ca * cd + sa * sd, sa * cd - ca * sd
 
 
-@njit(cache=True, fastmath=True, nogil=True)
+@njit(cache=True, fastmath=_FASTMATH, boundscheck=False, error_model="numpy", nogil=True)
 def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, R_full: FloatArray, u: FloatArray,
               z_imu: FloatArray, z_pose: FloatArray, pose_new: NDArray[np.bool_], dt: float, m_bar: float,
-              J: FloatArray, r_h: FloatArray, g: float, augmented: bool, Wm: FloatArray, Wc: FloatArray,
+              J: FloatArray, r_h: FloatArray, g: float, augmented: bool, wm0: float, wc0: float,
               lam: float) -> FloatArray:  # pragma: no cover - jit
+    """filterpy's ``predict`` then ``update`` at every sample (arguments as :class:`UkfSetup`; ``wm0``, ``wc0``, λ:
+    :func:`weights`); the states (N, n).
+
+    Merwe sigma points: x and the pairs x ± c L[:, r], r < n (c = √(n + λ), L = chol P: filterpy's rows of the upper
+    factor), weighted Wm0 / Wc0 and w = 1 / (2c²) each. The unscented transform's sums Σ_i W_i (f_i - f̄)(f_i - f̄)ᵀ
+    are taken pair by pair: with f± = f(x ± c L[:, r]) and f0 = f(x),
+
+        f̄ = Wm0 f0 + w Σ_r (f+ + f-),   Σ = Σ_r a_r a_rᵀ + Σ_r b_r b_rᵀ + Wc0 e eᵀ,
+        a_r = (f+ - f-) / 2c,   b_r = ((f+ + f-) / 2 - f̄) / c,   e = f0 - f̄
+
+    (the same sums regrouped), and the cross covariance Σ_i Wc_i (χ_i - x)(ζ_i - ζ̄)ᵀ = L Hᵀ, H[:, r] = (ζ+ - ζ-) / 2c.
+    b and e vanish on the rows where fx is affine (outside FX_CURVED), so only the curved rows' are summed. The hx
+    rows that are states (Z_STATE) have a_r = L[s, r] and b_r = 0: their measurement moments are the predicted
+    covariance's entries, and only f_imu's are summed over the sigma points — unless a sigma point's angle is half a
+    turn off the mean, when every row is (the wrapped residuals then differ from ± c L).
+    """
     N = u.shape[0]
     n = x0.shape[0]
-    ns = 2 * n + 1
+    NR = (n + 3) & ~3  # sigma-pair axis padded with zeros to a multiple of 4: the inner products vectorize whole
     scale = np.sqrt(n + lam)
+    w = 0.5 / (n + lam)
+    c0, c1 = FX_CURVED
     out = np.empty((N, n))
     x = x0.copy()
     P = P0.copy()
     out[0] = x
-    s = np.empty((ns, n))
-    sf = np.empty((ns, n))
     L = np.zeros((n, n))
-    D = np.empty((n, ns))  # deviations, one row per state (contiguous over the sigma points)
-    WD = np.empty((n, ns))
-    sh = np.empty((ns, 12))
-    Dz = np.empty((12, ns))
+    sp, sm, f0, fp, fm, xbar = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    t0, tp, tm = np.empty(6), np.empty(6), np.empty(6)
+    A = np.zeros((n, NR))  # A[a, r] = a_r[a]
+    B = np.zeros((c1 - c0, NR))  # B[a - c0, r] = b_r[a], the curved rows
+    e = np.empty(c1 - c0)
+    z, zbar, z0, ez = np.empty(12), np.empty(12), np.empty(12), np.empty(12)
+    ZP, ZM = np.empty((n, 12)), np.empty((n, 12))  # hx of the pairs
+    H = np.zeros((12, NR))
+    Bz = np.zeros((12, NR))
+    Y = np.empty((12, n))  # Pxz's columns, then Y = Pxz LS⁻ᵀ
+    YT = np.empty((n, 12))
     S = np.empty((12, 12))
     LS = np.zeros((12, 12))
-    Pxz = np.empty((n, 12))
-    K = np.empty((n, 12))
-    z = np.empty(12)
-    zp = np.empty(12)
-    tmp = np.empty(12)
-    trg0 = np.empty(6)
-    trg = np.empty(6)
+    nu = np.empty(12)
     for k in range(1, N):
-        # -- predict: sigma points through fx, unscented transform (Q added), sigma points redrawn (filterpy 2.0)
-        _sigmas_into(x, P, scale, L, s)
-        _trig(x, trg0)  # sigma points of the factor's columns >= 9 keep the mean's angles exactly (L[i, j] = 0, i < j)
-        for i in range(ns):
-            if s[i, 6] == x[6] and s[i, 7] == x[7] and s[i, 8] == x[8]:
-                _fx_into(s[i], trg0, dt, u[k], m_bar, J, r_h, g, augmented, sf[i])
-            else:
-                _trig(s[i], trg)
-                _fx_into(s[i], trg, dt, u[k], m_bar, J, r_h, g, augmented, sf[i])
+        uk = u[k]
+        # -- predict: the pairs through fx; x̄, and P̄ = Σ a aᵀ + Σ b bᵀ + Wc0 e eᵀ + Q
+        _chol(P, n, L)
+        _trig(x, t0)
+        _fx_into(x, t0, dt, uk, m_bar, J, r_h, g, augmented, f0)
         for a in range(n):
-            acc = 0.0
-            for i in range(ns):
-                acc += Wm[i] * sf[i, a]
-            x[a] = acc
+            xbar[a] = wm0 * f0[a]
+        for r in range(n):
+            _sigma_pair(x, L, r, scale, t0, sp, sm, tp, tm)
+            _fx_into(sp, tp, dt, uk, m_bar, J, r_h, g, augmented, fp)
+            _fx_into(sm, tm, dt, uk, m_bar, J, r_h, g, augmented, fm)
+            for a in range(n):
+                A[a, r] = (fp[a] - fm[a]) / (2.0 * scale)
+                xbar[a] += w * (fp[a] + fm[a])
+            for a in range(c0, c1):
+                B[a - c0, r] = 0.5 * (fp[a] + fm[a])
         for a in range(n):
-            for i in range(ns):
-                D[a, i] = sf[i, a] - x[a]
-                WD[a, i] = Wc[i] * D[a, i]
+            x[a] = xbar[a]
+        for a in range(c0, c1):
+            for r in range(n):
+                B[a - c0, r] = (B[a - c0, r] - x[a]) / scale
+            e[a - c0] = f0[a] - x[a]
         for a in range(n):
+            Aa = A[a]
             for b in range(a, n):
+                Ab = A[b]
                 acc = 0.0
-                for i in range(ns):
-                    acc += WD[a, i] * D[b, i]
+                for r in range(NR):
+                    acc += Aa[r] * Ab[r]
                 P[a, b] = acc + Q[a, b]
+        for a in range(c0, c1):
+            Ba = B[a - c0]
+            for b in range(a, c1):
+                Bb = B[b - c0]
+                acc = 0.0
+                for r in range(NR):
+                    acc += Ba[r] * Bb[r]
+                P[a, b] += acc + wc0 * e[a - c0] * e[b - c0]
+        for a in range(n):
+            for b in range(a + 1, n):
                 P[b, a] = P[a, b]
-        _sigmas_into(x, P, scale, L, s)
-        # -- update with the IMU, and the pose when a new one arrived (one joint update)
+        # -- update with the IMU, and the pose when a new one arrived (one joint update), from sigma points redrawn
+        # from x̄, P̄ (filterpy 2.0)
         with_pose = pose_new[k]
         nz = 12 if with_pose else 6
+        Rz = R_full if with_pose else R_imu
         for j in range(6):
             z[j] = z_imu[k, j]
         if with_pose:
             for j in range(6):
                 z[6 + j] = z_pose[k, j]
-        _trig(x, trg0)
-        for i in range(ns):
-            if s[i, 6] == x[6] and s[i, 7] == x[7] and s[i, 8] == x[8]:
-                _hx_into(s[i], trg0, u[k], m_bar, augmented, with_pose, sh[i])
-            else:
-                _trig(s[i], trg)
-                _hx_into(s[i], trg, u[k], m_bar, augmented, with_pose, sh[i])
-        for j in range(nz):
-            acc = 0.0
-            for i in range(ns):
-                acc += Wm[i] * sh[i, j]
-            zp[j] = acc
-        for j in range(nz):
-            for i in range(ns):
-                d = sh[i, j] - zp[j]
-                Dz[j, i] = _wrap(d) if j >= 9 else d
-        for a in range(n):
-            for i in range(ns):
-                WD[a, i] = Wc[i] * (s[i, a] - x[a])
-        for a in range(nz):
-            for b in range(a, nz):
+        _chol(P, n, L)
+        ng = 3  # rows summed over the sigma points: f_imu (the others are states), or all when an angle would wrap
+        if with_pose:
+            for r in range(ANGLES + 3):
+                for a in range(ANGLES, ANGLES + 3):
+                    if abs(scale * L[a, r]) >= np.pi:
+                        ng = nz
+        all_rows = ng > 6
+        _trig(x, t0)
+        _hx_into(x, t0, uk, m_bar, augmented, all_rows, z0)
+        for j in range(ng):
+            zbar[j] = wm0 * z0[j]
+        for r in range(n):
+            _sigma_pair(x, L, r, scale, t0, sp, sm, tp, tm)
+            _hx_into(sp, tp, uk, m_bar, augmented, all_rows, ZP[r])
+            _hx_into(sm, tm, uk, m_bar, augmented, all_rows, ZM[r])
+            for j in range(ng):
+                zbar[j] += w * (ZP[r, j] + ZM[r, j])
+        for j in range(ng, nz):
+            zbar[j] = x[Z_STATE[j - 3]]
+        for j in range(ng):  # residuals ζ± - ζ̄ (angles wrapped) -> H, Bz and e_z
+            for r in range(n):
+                dp, dm = ZP[r, j] - zbar[j], ZM[r, j] - zbar[j]
+                if j >= Z_ANGLES and not -np.pi <= dp < np.pi:
+                    dp = _wrap(dp)
+                if j >= Z_ANGLES and not -np.pi <= dm < np.pi:
+                    dm = _wrap(dm)
+                H[j, r] = (dp - dm) / (2.0 * scale)
+                Bz[j, r] = (dp + dm) / (2.0 * scale)
+            d = z0[j] - zbar[j]
+            ez[j] = _wrap(d) if j >= Z_ANGLES and not -np.pi <= d < np.pi else d
+        for j in range(ng):  # Pxz[:, j] = L H[j]ᵀ
+            Hj = H[j]
+            for a in range(n):
+                La = L[a]
                 acc = 0.0
-                for i in range(ns):
-                    acc += Wc[i] * Dz[a, i] * Dz[b, i]
-                S[a, b] = acc + (R_full[a, b] if with_pose else R_imu[a, b])
-                S[b, a] = S[a, b]
-        for a in range(n):
-            for b in range(nz):
-                acc = 0.0
-                for i in range(ns):
-                    acc += WD[a, i] * Dz[b, i]
-                Pxz[a, b] = acc
-        # K = Pxz S⁻¹ through the Cholesky factor of S (row by row: S Kᵀ_row = Pxz_row)
+                for r in range(a + 1):
+                    acc += La[r] * Hj[r]
+                Y[j, a] = acc
+        for j in range(ng, nz):
+            for a in range(n):
+                Y[j, a] = P[a, Z_STATE[j - 3]]
+        for i in range(nz):  # S = Pzz + R
+            for j in range(i, nz):
+                if j < ng:
+                    acc = 0.0
+                    for r in range(NR):
+                        acc += H[i, r] * H[j, r] + Bz[i, r] * Bz[j, r]
+                    s = acc + wc0 * ez[i] * ez[j]
+                elif i < ng:
+                    s = Y[i, Z_STATE[j - 3]]
+                else:
+                    s = P[Z_STATE[i - 3], Z_STATE[j - 3]]
+                S[i, j] = s + Rz[i, j]
+                S[j, i] = S[i, j]
+        # K = Pxz S⁻¹ = Y LS⁻¹ with S = LS LSᵀ, Y = Pxz LS⁻ᵀ: x += Y (LS⁻¹ ν), P -= K S Kᵀ = Y Yᵀ
         _chol(S, nz, LS)
-        for a in range(n):
-            for j in range(nz):  # forward: L y = b
-                v = Pxz[a, j]
-                for c in range(j):
-                    v -= LS[j, c] * tmp[c]
-                tmp[j] = v / LS[j, j]
-            for j in range(nz - 1, -1, -1):  # back: Lᵀ k = y
-                v = tmp[j]
-                for c in range(j + 1, nz):
-                    v -= LS[c, j] * K[a, c]
-                K[a, j] = v / LS[j, j]
+        for j in range(nz):  # forward substitution, column j of Y at a time
+            Yj = Y[j]
+            for c in range(j):
+                l = LS[j, c]
+                Yc = Y[c]
+                for a in range(n):
+                    Yj[a] -= l * Yc[a]
+            for a in range(n):
+                Yj[a] /= LS[j, j]
+        for j in range(nz):  # ν' = LS⁻¹ (z - ζ̄), angles wrapped
+            d = z[j] - zbar[j]
+            if j >= Z_ANGLES and not -np.pi <= d < np.pi:
+                d = _wrap(d)
+            for c in range(j):
+                d -= LS[j, c] * nu[c]
+            nu[j] = d / LS[j, j]
         for j in range(nz):
-            d = z[j] - zp[j]
-            tmp[j] = _wrap(d) if j >= 9 else d
+            for a in range(n):
+                x[a] += nu[j] * Y[j, a]
+                YT[a, j] = Y[j, a]
         for a in range(n):
-            acc = 0.0
-            for j in range(nz):
-                acc += K[a, j] * tmp[j]
-            x[a] += acc
-        for a in range(n):  # P -= K S Kᵀ = K Pxzᵀ
+            Ya = YT[a]
             for b in range(a, n):
+                Yb = YT[b]
                 acc = 0.0
                 for j in range(nz):
-                    acc += K[a, j] * Pxz[b, j]
+                    acc += Ya[j] * Yb[j]
                 P[a, b] -= acc
-                if b != a:
-                    P[b, a] = P[a, b]
+                P[b, a] = P[a, b]
         out[k] = x
     return out
 
@@ -404,7 +493,7 @@ def run_numba(su: UkfSetup) -> FloatArray:
     """The compiled UKF: states (N, n)."""
     Wm, Wc, lam = weights(su.n)
     out: FloatArray = _ukf_loop(su.x0, su.P0, su.Q, su.R_imu, su.R_full, su.u, su.z_imu, su.z_pose, su.pose_new,
-                                su.dt, su.m_bar, su.J, su.r_h, su.g, su.augmented, Wm, Wc, lam)
+                                su.dt, su.m_bar, su.J, su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam)
     return out
 
 

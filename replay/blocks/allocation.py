@@ -135,4 +135,5 @@ class Allocator:
         F = np.asarray(thrust, dtype=float)
         th = np.asarray(tilt, dtype=float)
         u = np.stack([F * np.sin(th), F * np.cos(th)], axis=-1).reshape(*F.shape[:-1], 8)
-        return u @ self.A.T  # W = A u
+        w: FloatArray = u @ self.A.T  # W = A u
+        return w

@@ -257,19 +257,24 @@ def test_missing_streams(tmp_path: Path, drop: list[str]) -> None:
 @SETTINGS
 @given(name=st.sampled_from(["imu", "pose", "wrench_cmd", "actuators"]), anoms=anomalies(STAMP_KINDS))
 def test_estimate_with_stamp_anomalies(name: str, anoms: list[Anomaly]) -> None:
-    """The DOB replay runs on the samples in file order: with bad stamps its numbers stay finite, and bad IMU
-    stamps are named in its warnings."""
+    """The DOB replay runs on the samples whose stamps increase (the flight's one cleaning drops the others, and
+    says so): with bad stamps its numbers stay finite, one row per kept IMU sample, and the dropped samples and the
+    gaps (replay.flight's clock rule) are named in its warnings."""
     from replay.estimate import estimate
+    from replay.flight import GAP_FACTOR
+    from replay.sanitize import increasing
 
     log = inject(base_log(), name, anoms)
     res = estimate(log, params())
     assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
     t = np.asarray(log["imu"].t_ns)
-    if not bool(np.all(np.diff(t) > 0)):
-        assert any("not strictly increasing" in w for w in res.warnings)
-    dt = np.diff(t)
-    if np.median(dt) > 0 and np.any(np.abs(dt) > 10 * np.median(dt)):
-        assert any("gap(s) or clock jump(s)" in w for w in res.warnings)
+    keep = increasing(t)
+    assert len(res.table) == int(keep.sum())
+    if not keep.all():
+        assert any(w.startswith("imu: ") and "dropped" in w for w in res.warnings), res.warnings
+    dt = np.diff(t[keep])
+    if len(dt) > 1 and np.median(dt) > 0 and np.any(dt > GAP_FACTOR * np.median(dt)):
+        assert any("imu: " in w and "gap(s)" in w for w in res.warnings), res.warnings
 
 
 @pytest.mark.parametrize("name", ["imu", "wrench_cmd"])

@@ -86,9 +86,10 @@ def test_estimators_recover_a_known_push(pushes: FlightInputs, name: str) -> Non
 
 
 def test_missing_stream_is_named(cargo4: FlightInputs) -> None:
-    log = FlightLog({n: s for n, s in cargo4.log.items() if n != "velocity"}, cargo4.log.metadata)
+    # without velocity the momentum observer derives it from the pose (replay.flight); without either it names them
+    log = FlightLog({n: s for n, s in cargo4.log.items() if n not in ("velocity", "pose")}, cargo4.log.metadata)
     inp = FlightInputs(log, PAPER)
-    with pytest.raises(MissingStreamError, match="'velocity'"):
+    with pytest.raises(MissingStreamError, match="'velocity'.*'pose'"):
         run_estimator("momentum", inp)
     assert run_estimator("kf", inp).human.shape == (inp.n, 4)  # the residual KF needs no velocity
     assert set(ESTIMATORS) >= {"dob", "kf", "ukf", "momentum"}

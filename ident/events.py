@@ -1,0 +1,249 @@
+"""One event timeline of a flight: contacts (pushes), cargo events and disturbances, found once and shared.
+
+``palletrone-ident`` (its ``events`` key), ``palletrone-ident compare`` (``disturbances``, the cargo events it
+splits the static levels at) and the review (``events/…``) all read :func:`flight_events`, computed once per
+flight from its :class:`~replay.flight.FlightAnalysis`, so they never contradict each other.
+
+The rules (times in s from the first IMU sample):
+
+* **contacts** — the spans where the DOBs see a person at the handle (:func:`ident.mass.quiet_mask`: a horizontal
+  force above 1.5 N, a yaw torque above 0.5 N·m, or the roll/pitch torque changing, with 0.3 s guards), merged over
+  gaps shorter than :data:`CONTACT_MERGE_S` and kept when at least :data:`CONTACT_MIN_S` long;
+* **cargo events** — the boundaries of the mass segments (:func:`ident.mass.identify_mass`): a step of the
+  per-sample mass (Eq. 1-2 with the human vertical force from the pitch torque, Eq. 8) of at least 0.3 kg that
+  *stays*: a step that reverts within :data:`ident.mass.REVERT_S` is a disturbance (below), and a segment too short
+  to estimate a mass with its standard error (:data:`ident.mass.MIN_SEGMENT_S`) is merged into its neighbour. A step
+  up is a ``load``, a step down an ``unload``;
+* **disturbances** — an external wrench that is not a person at the handle: (a) a force without the moment about
+  the CoM that ᴮp_h would give it (Eq. 2: a gust at the CoM, a tether, a weight being set down), on the DOB's
+  ``[E_f, E_t]`` (0.1 s moving average, each mass segment's static level removed, the handle vector taken from the
+  segment's identified CoM, the cargo's inertia removed with the segment's identified mass), where
+  the force is ≥ 3 N, |m| ≥ 0.5 N·m and the torque seen along m is below half of it for ≥ 0.3 s
+  (:data:`DIST_FORCE_N`, :data:`DIST_MOMENT_NM`);
+  (b) a vertical force that only the static routes see and that reverts within ``REVERT_S`` (a downdraft at the CoM:
+  the identification's rejected mass step).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.ndimage import uniform_filter1d
+
+from replay.flight import FlightAnalysis
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+SETTLE_S = 0.5  # s, the filters' start-up: no disturbance is flagged before it
+DIST_MOMENT_NM, DIST_FORCE_N, DIST_SEEN, DIST_MIN_S, DIST_MERGE_S = 0.5, 3.0, 0.5, 0.3, 0.2
+"""The disturbance rule: a force of at least 3 N (above the DOB's own 1-2 N error from the actuators' lags while
+the controller works, e.g. against a twist of an off-centre load) whose handle moment, at least 0.5 N·m, is less
+than half seen as torque, for at least 0.3 s (gaps below 0.2 s closed)."""
+CONTACT_MERGE_S, CONTACT_MIN_S = 0.2, 0.2
+MOMENT_REASON = "force without the moment about the CoM a push at the handle p_h would give (Eq. 2)"
+REVERT_REASON = "vertical force without the handle's pitch torque that reverted within {:g} s (not cargo)"
+
+
+def dilate(mask: BoolArray, n: int) -> BoolArray:
+    """True within ``n`` samples of any True of ``mask`` (N,)."""
+    if n <= 0 or not mask.any():
+        return mask.copy()
+    return np.asarray(uniform_filter1d(mask.astype(float), 2 * n + 1, mode="nearest") > 1e-9)
+
+
+def runs(mask: BoolArray) -> list[tuple[int, int]]:
+    """[start, end) index pairs of the True runs of ``mask`` (N,)."""
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+
+
+@dataclass(frozen=True)
+class Span:
+    """A stretch of the flight, s from the first IMU sample."""
+
+    t_start_s: float
+    t_end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        return self.t_end_s - self.t_start_s
+
+    def to_json(self) -> dict[str, Any]:
+        return {"t_start_s": self.t_start_s, "t_end_s": self.t_end_s, "duration_s": self.duration_s}
+
+
+@dataclass(frozen=True)
+class CargoEvent:
+    """A mass step that stayed: ``t_s`` (s from the first IMU sample), the segment masses either side (kg)."""
+
+    t_s: float
+    mass_before_kg: float
+    mass_after_kg: float
+
+    @property
+    def kind(self) -> str:
+        return "load" if self.mass_after_kg > self.mass_before_kg else "unload"
+
+    def to_json(self) -> dict[str, Any]:
+        return {"t_s": self.t_s, "kind": self.kind, "mass_before_kg": self.mass_before_kg,
+                "mass_after_kg": self.mass_after_kg, "delta_kg": self.mass_after_kg - self.mass_before_kg}
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An external wrench that is not a person at the handle (see the module docstring); forces N body FRD."""
+
+    t_start_s: float
+    t_end_s: float
+    duration_s: float
+    peak_force_N: float
+    force_at_peak_N: tuple[float, float, float]
+    handle_moment_Nm: float | None
+    torque_seen_fraction: float | None
+    source: str
+    reason: str
+
+    def to_json(self) -> dict[str, Any]:
+        return {"t_start_s": self.t_start_s, "t_end_s": self.t_end_s, "duration_s": self.duration_s,
+                "peak_force_N": self.peak_force_N, "force_at_peak_N": list(self.force_at_peak_N),
+                "handle_moment_Nm": self.handle_moment_Nm, "torque_seen_fraction": self.torque_seen_fraction,
+                "source": self.source, "reason": self.reason}
+
+
+@dataclass
+class EventTimeline:
+    """Contacts, cargo events and disturbances of one flight, each sorted by time."""
+
+    contacts: list[Span] = field(default_factory=list)
+    cargo_events: list[CargoEvent] = field(default_factory=list)
+    disturbances: list[Disturbance] = field(default_factory=list)
+
+    @property
+    def cargo_times_s(self) -> list[float]:
+        return [e.t_s for e in self.cargo_events]
+
+    def to_json(self) -> dict[str, Any]:
+        """The ``events`` object of ``palletrone-ident --json``."""
+        return {"contacts": [c.to_json() for c in self.contacts],
+                "cargo_events": [e.to_json() for e in self.cargo_events],
+                "disturbances": [d.to_json() for d in self.disturbances]}
+
+
+def flight_events(flight: FlightAnalysis) -> EventTimeline:
+    """The flight's event timeline, once per flight (see the module docstring)."""
+    return flight.cached("ident.events", lambda: _timeline(flight))
+
+
+def _timeline(flight: FlightAnalysis) -> EventTimeline:
+    from .mass import flight_mass, flight_signals, quiet_mask
+
+    sig = flight_signals(flight)
+    mass = flight_mass(flight)
+    quiet = quiet_mask(sig, flight.params.nominal.handle_arm, 1.5, 0.5)
+    t_s, dt = sig.t_s, sig.dt
+    busy = ~quiet
+    gap = round(CONTACT_MERGE_S / dt)
+    busy = ~dilate(~dilate(busy, gap // 2), gap // 2)  # close short gaps
+    contacts = [Span(float(t_s[a]), float(t_s[b - 1])) for a, b in runs(busy) if (b - a) * dt >= CONTACT_MIN_S]
+    segs = mass.segments
+    cargo = [CargoEvent(b.t_start_s, a.mass_kg, b.mass_kg) for a, b in itertools.pairwise(segs)]
+    wrench = np.column_stack([sig.e_f, sig.e_t])
+    # the external force with each segment's identified mass m instead of m̄: Q(m f - F_p) = E_f + (m - m̄) Q(f)
+    # (Eq. 7): cargo's inertia while the vehicle accelerates is not a force at the CoM
+    # (the IMU at the CoM, as in Eq. 1-2 and the simulator)
+    m_bar = flight.params.nominal.mass
+    edges = [0, *[int(np.searchsorted(t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(t_s)]
+    extra = np.zeros_like(sig.f_imu)
+    for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+        if np.isfinite(seg.mass_kg):
+            extra[a:b] = (seg.mass_kg - m_bar) * sig.f_imu[a:b]
+    wrench[:, :3] += _q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)
+    # the handle vector ᴮp_h - ᴮp_c per segment: the geometry's, shifted by the segment's identified CoM offset
+    base_vec = (np.asarray(flight.params.vehicle.handle, dtype=float)
+                - np.asarray(flight.params.vehicle.com, dtype=float))
+    bounds = [0, *[int(np.searchsorted(t_s, e.t_s)) for e in cargo], len(t_s)]
+    vectors = []
+    for seg in segs:
+        com = np.array([*(seg.com_offset_m or [0.0, 0.0]), 0.0], dtype=float)
+        vectors.append(base_vec - np.where(np.isfinite(com), com, 0.0))
+    dist = moment_disturbances(wrench, t_s, dt, quiet, bounds, vectors, "dob")
+    g = flight.params.vehicle.gravity
+    for r in mass.reverted:
+        step = Disturbance(r.t_start_s, r.t_end_s, r.t_end_s - r.t_start_s, abs(r.delta_kg) * g,
+                           (0.0, 0.0, r.delta_kg * g), None, None, "mass segmentation",
+                           REVERT_REASON.format(mass.revert_s))
+        over = [d for d in dist if d.t_start_s <= step.t_end_s and step.t_start_s <= d.t_end_s]
+        if not over:
+            dist.append(step)
+            continue
+        # one disturbance seen by both rules: one entry over the union of their spans, both reasons
+        dist = [d for d in dist if d not in over]
+        first = max(over, key=lambda d: d.peak_force_N)
+        t0, t1 = min(step.t_start_s, *(d.t_start_s for d in over)), max(step.t_end_s, *(d.t_end_s for d in over))
+        dist.append(replace(first, t_start_s=t0, t_end_s=t1, duration_s=t1 - t0,
+                            source=f"{first.source} + {step.source}", reason=f"{first.reason}; {step.reason}"))
+    dist.sort(key=lambda d: d.t_start_s)
+    return EventTimeline(contacts, cargo, dist)
+
+
+def _q_filtered(f_imu: FloatArray, flight: FlightAnalysis) -> FloatArray:
+    """A force ``f_imu`` (N, 3) body FRD through the translational DOB's Q_t (horizontal for x, y; vertical for z),
+    discretized at the flight's rate: what the DOB's E_f contains of it (Eq. 7)."""
+    from scipy.signal import lfilter
+
+    from replay.blocks.lti import discretize, lowpass_tf
+
+    p = flight.params
+    out = np.empty_like(f_imu)
+    for j, q in enumerate((p.dob.translational.horizontal,) * 2 + (p.dob.translational.vertical,)):
+        num, den = lowpass_tf(q.cutoff, q.order, q.damping)
+        b, a = discretize([num], den, flight.clock.dt_s, p.loop.discretization)
+        x = f_imu[:, j]
+        out[:, j] = lfilter(b[0], a, x - x[0]) + x[0]  # started at rest at the first sample
+    return out
+
+
+def moment_disturbances(wrench: FloatArray, t_s: FloatArray, dt: float, quiet: BoolArray, bounds: list[int],
+                        handle_vectors: list[FloatArray], source: str) -> list[Disturbance]:
+    """Stretches of an external wrench inconsistent with a push at the handle (rule (a) of the module docstring).
+
+    ``wrench`` (N, 6) ``[E_f, E_t]`` N, N·m body FRD on stamps ``t_s`` (N,) s (step ``dt`` s); ``quiet`` (N,) the
+    contact-free samples (each segment's static level is their median); ``bounds``: the segment boundaries (indices,
+    0 … N); ``handle_vectors``: per segment ᴮp_h - ᴮp_c (3,) m, body FRD."""
+    n = len(t_s)
+    k = max(1, round(0.1 / dt))
+    w = uniform_filter1d(wrench, k, axis=0, mode="nearest")
+    base = np.zeros_like(w)
+    r = np.zeros((n, 3))
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        if b <= a:
+            continue
+        q = np.flatnonzero(quiet[a:b]) + a
+        base[a:b] = np.median(w[q] if len(q) >= k else w[a:b], axis=0)
+        r[a:b] = handle_vectors[min(i, len(handle_vectors) - 1)] if handle_vectors else 0.0
+    d = w - base
+    f, tq = d[:, :3], d[:, 3:]
+    m = np.cross(r, f)  # Eq. (2): the moment a force at the handle has about the CoM
+    m_yz, t_yz = m[:, 1:], tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
+    mag = np.linalg.norm(m_yz, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen = np.einsum("ij,ij->i", t_yz, m_yz) / mag**2  # fraction of the handle moment the torque shows
+    flag = ((mag >= DIST_MOMENT_NM) & (np.linalg.norm(f, axis=1) >= DIST_FORCE_N) & (seen < DIST_SEEN)
+            & (t_s >= SETTLE_S))
+    gap = round(DIST_MERGE_S / dt)
+    flag = ~dilate(~dilate(flag, gap // 2), gap // 2)  # close short gaps
+    spans = []
+    for a, b in runs(flag):
+        if (b - a) * dt < DIST_MIN_S:
+            continue
+        peak = int(a + np.argmax(np.linalg.norm(f[a:b], axis=1)))
+        fp = f[peak]
+        spans.append(Disturbance(float(t_s[a]), float(t_s[b - 1]), float((b - a) * dt), float(np.linalg.norm(fp)),
+                                 (float(fp[0]), float(fp[1]), float(fp[2])), float(np.median(mag[a:b])),
+                                 float(np.median(seen[a:b])), source, MOMENT_REASON))
+    return spans

@@ -1,0 +1,376 @@
+"""One flight, analysed once, on its own clock: what every analysis of a recorded flight starts from.
+
+A :class:`FlightAnalysis` is built once per flight (``FlightAnalysis(log, params)``) and computes, each on first use
+and then kept:
+
+* :attr:`~FlightAnalysis.log` — the log cleaned once (:func:`clean`): streams whose stamps are all equal or run
+  backwards are left out, samples whose stamp is not later than an earlier one are dropped, NaN/inf samples are held
+  at the last finite value; each said in :attr:`~FlightAnalysis.warnings`;
+* :attr:`~FlightAnalysis.clock` — the flight's own clock (:func:`flight_clock`): the rate the ``imu`` was recorded at;
+* :attr:`~FlightAnalysis.params` — the profile with ``loop.rate_hz`` set to that rate: every block of the replay is
+  discretized at the rate of the samples it steps through, not at the profile's (which stays the simulator's);
+* :attr:`~FlightAnalysis.applied` — the applied wrench on the IMU stamps (:func:`replay.estimate.applied_wrench`);
+* :attr:`~FlightAnalysis.replay` — the DOBs (Fig. 3, Eq. 7), the Eq. (8) human wrench and the admittance reference
+  (Eq. 5-6) replayed over the flight, once (:class:`replay.estimate.EstimateResult`);
+* :attr:`~FlightAnalysis.velocity` — the logged ``velocity``, or, when the log has none, the velocity derived from
+  the pose (:func:`derive_velocity`);
+* :meth:`~FlightAnalysis.cached` — anything a later layer derives from these (the identification, the event
+  timeline), once per flight.
+
+The clock rule
+--------------
+The replay steps its filters once per IMU sample (one output row per sample), with coefficients discretized at the
+flight's rate: the reciprocal of the **mean** IMU sample interval, gaps excluded. A gap is an interval longer than
+:data:`GAP_FACTOR` × the median interval (a dropped burst, a paused logger): the filters step through it as one
+sample (their states held over it) and a warning names the gaps. Timing jitter needs nothing more: a recursion
+stepped per sample at the mean interval has, in time, the bandwidth it was designed for (the jitter averages out over
+the filter's time constant; tested with ±20 % jitter). When the flight's rate is within :data:`SAME_RATE` of the
+profile's ``loop.rate_hz`` the profile's is used unchanged (a 1 kHz log replays bit for bit as before); otherwise
+a warning says which rate was used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from palletrone_logs import FlightLog, Stream
+from replay.errors import MissingStreamError
+from replay.params import Params
+
+if TYPE_CHECKING:
+    from replay.estimate import EstimateResult
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+T = TypeVar("T")
+
+GAP_FACTOR = 5.0
+"""An IMU interval longer than this many median intervals is a gap (not part of the rate)."""
+SAME_RATE = 1e-3
+"""Relative difference below which the flight's rate is the profile's (the profile's value is kept exactly)."""
+USED_STREAMS = ("imu", "wrench_cmd", "actuators", "pose", "velocity", "human_wrench_truth", "mass_truth")
+"""The streams the analyses read: cleaned once (:func:`clean`)."""
+VELOCITY_WINDOW_S = 0.15
+"""s, the width of the local parabola fitted to the pose to derive a velocity (at least 5 pose samples): its
+derivative passes ~4 Hz (−3 dB), above the estimators' 15 rad/s (2.4 Hz), and averages 30 samples of a 200 Hz
+camera (measured on ``exp3-cargo`` without its velocity stream, momentum observer fx / fy RMSE against the truth:
+0.06 s 1.95 / 1.76 N, 0.15 s 1.16 / 0.82 N, 0.25 s 1.10 / 0.70 N; with the logged velocity 1.23 / 0.88 N)."""
+
+
+# -- the clock ---------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class FlightClock:
+    """The flight's own clock, read off the stamps of ``stream`` (``imu``).
+
+    ``rate_hz``: what the replay discretizes at (the profile's when within :data:`SAME_RATE` of it);
+    ``measured_hz``: 1 / mean interval without gaps; ``median_dt_s``; ``jitter``: std / mean of those intervals;
+    ``gaps``: how many intervals are longer than :data:`GAP_FACTOR` median intervals, ``largest_gap_s`` the longest
+    (0 without); ``profile_hz``: the profile's ``loop.rate_hz``; ``warnings``: what a user must know (another rate
+    used, gaps)."""
+
+    stream: str
+    rate_hz: float
+    measured_hz: float
+    median_dt_s: float
+    jitter: float
+    gaps: int
+    largest_gap_s: float
+    profile_hz: float
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def dt_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def from_log(self) -> bool:
+        """Whether the replay runs at the log's rate rather than the profile's."""
+        return self.rate_hz != self.profile_hz
+
+    def to_json(self) -> dict[str, Any]:
+        return {"stream": self.stream, "rate_hz": self.rate_hz, "measured_hz": self.measured_hz,
+                "median_dt_s": self.median_dt_s, "jitter": self.jitter, "gaps": self.gaps,
+                "largest_gap_s": self.largest_gap_s, "profile_hz": self.profile_hz, "from_log": self.from_log}
+
+
+def flight_clock(t_ns: IntArray, profile_hz: float, stream: str = "imu") -> FlightClock:
+    """The clock of stamps ``t_ns`` (N,) int64 ns (strictly increasing: :func:`clean` has dropped the others)
+    against the profile's ``loop.rate_hz`` ``profile_hz`` (see the module docstring for the rule)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    if len(t) < 3:  # too few intervals to tell: the profile's rate
+        return FlightClock(stream, profile_hz, profile_hz, 1.0 / profile_hz, 0.0, 0, 0.0, profile_hz)
+    dt = np.diff(t).astype(np.float64)
+    med = float(np.median(dt))
+    gap = dt > GAP_FACTOR * med if med > 0 else np.zeros(len(dt), dtype=bool)
+    regular = dt[~gap] if (~gap).any() else dt
+    mean = float(np.mean(regular))
+    measured = 1e9 / mean if mean > 0 else profile_hz
+    jitter = float(np.std(regular) / mean) if mean > 0 else 0.0
+    warnings: list[str] = []
+    if abs(measured / profile_hz - 1.0) <= SAME_RATE:
+        rate = float(profile_hz)
+    else:
+        rate = float(measured)
+        warnings.append(f"{stream} recorded at {measured:.4g} Hz, not the profile's loop.rate_hz {profile_hz:g} Hz: "
+                        f"the replay's filters are discretized at the log's {measured:.4g} Hz")
+    n_gaps = int(gap.sum())
+    largest = float(dt[gap].max()) * 1e-9 if n_gaps else 0.0
+    if n_gaps:
+        worst = int(np.flatnonzero(gap)[np.argmax(dt[gap])])
+        warnings.append(f"{stream}: {n_gaps} gap(s) of more than {GAP_FACTOR:g} sample periods (the largest "
+                        f"{largest:.3f} s, {(int(t[worst]) - int(t[0])) * 1e-9:.3f} s after the start); the filters "
+                        f"step through each as one sample")
+    return FlightClock(stream, rate, measured, med * 1e-9, jitter, n_gaps, largest, float(profile_hz),
+                       tuple(warnings))
+
+
+def at_rate(params: Params, rate_hz: float) -> Params:
+    """``params`` with ``loop.rate_hz`` = ``rate_hz`` (the same object when it already is)."""
+    if params.loop.rate_hz == rate_hz:
+        return params
+    return dataclasses.replace(params, loop=dataclasses.replace(params.loop, rate_hz=float(rate_hz)))
+
+
+# -- cleaning once -----------------------------------------------------------------------------------------------------
+
+
+def time_base_problem(s: Stream, min_seconds: float = 0.0) -> str | None:
+    """What is wrong with the stamps of ``s`` for an analysis (a phrase after the stream's name), or ``None``:
+    no samples, one sample, every stamp equal, stamps running backwards (more steps down than up), or less than
+    ``min_seconds`` of increasing stamps."""
+    t = np.asarray(s.t_ns, dtype=np.int64)
+    n = len(t)
+    if n == 0:
+        return "has no samples"
+    if n == 1:
+        return "has one sample"
+    if not bool(np.any(t != t[0])):
+        return f"has {n} samples, all with the same stamp"
+    down, up = int(np.sum(t[1:] < t[:-1])), int(np.sum(t[1:] > t[:-1]))  # comparisons: no int64 overflow
+    if down > up:
+        return f"stamps run backwards ({down} of {n - 1} steps go back in time: a log in reversed order?)"
+    keep = np.concatenate([[True], t[1:] > np.maximum.accumulate(t)[:-1]])
+    kept = t[keep]
+    span = (float(kept[-1]) - float(kept[0])) * 1e-9
+    if span < min_seconds:
+        dropped = n - len(kept)
+        after = f" after dropping {dropped} stamp(s) not later than an earlier one" if dropped else ""
+        return f"spans only {span:.3g} s{after}"
+    return None
+
+
+def drop_degenerate(log: FlightLog, names: tuple[str, ...]) -> tuple[FlightLog, list[str]]:
+    """``log`` without those of the streams ``names`` whose stamps are all the same or run backwards (a derivative
+    or a rate of them would divide by zero), and a warning for each stream left out (the log itself when none is)."""
+    bad: dict[str, str] = {}
+    for name in names:
+        if name in log and len(log[name]) > 1:
+            problem = time_base_problem(log[name], 0.0)
+            if problem is not None:
+                bad[name] = problem
+    if not bad:
+        return log, []
+    kept = FlightLog([s for n, s in log.items() if n not in bad], log.metadata)
+    return kept, [f"{n} {p}: not used" for n, p in bad.items()]
+
+
+def clean(log: FlightLog) -> tuple[FlightLog, list[str]]:
+    """The one cleaning of a flight's :data:`USED_STREAMS` (a new log; the loaded one is not changed): degenerate
+    streams other than ``imu`` left out (``imu``'s own time base is the gate's to refuse), stamps not later than an
+    earlier one dropped, NaN/inf held; the warnings say what was done."""
+    from replay.sanitize import clean_log
+
+    log, dropped = drop_degenerate(log, tuple(s for s in USED_STREAMS if s != "imu"))
+    log, cleaned = clean_log(log, USED_STREAMS, monotonic=USED_STREAMS)
+    return log, [*dropped, *cleaned]
+
+
+# -- velocity from the pose --------------------------------------------------------------------------------------------
+
+
+def derive_velocity(t_ns: IntArray, position: FloatArray, window_s: float = VELOCITY_WINDOW_S) -> FloatArray:
+    """The velocity (M, 3) m/s, world NED, at each pose stamp ``t_ns`` (M,) int64 ns (increasing) of ``position``
+    (M, 3) m, world NED: the derivative at ``t_i`` of the least-squares parabola through the pose samples within
+    ±``window_s``/2 of it (at least 2.5 median intervals: 5 samples), on the samples' own stamps. A local
+    second-order Savitzky-Golay derivative: zero phase (no lag), exact for a constant acceleration, and unbiased
+    under timing jitter (the fit is centred on each sample's own stamp, not on the window's)."""
+    t = np.asarray(t_ns, dtype=np.int64)
+    x = np.asarray(position, dtype=np.float64)
+    m = len(t)
+    if m < 3:
+        return np.zeros((m, 3))
+    ts = (t - t[0]).astype(np.float64) * 1e-9
+    half = max(window_s / 2.0, 2.5 * float(np.median(np.diff(ts))))
+    reach = int(np.max(np.searchsorted(ts, ts + half, side="right") - np.arange(m)))  # samples a window spans
+    S = np.zeros((m, 5))  # Σ τ^k, k = 0..4, τ = t_j - t_i over the window of i
+    B = np.zeros((m, 3, 3))  # Σ τ^k x_j, k = 0..2
+    for j in range(-reach, reach + 1):
+        lo, hi = max(0, -j), min(m, m - j)  # i in [lo, hi): i + j in range
+        i = np.arange(lo, hi)
+        tau = ts[i + j] - ts[i]
+        inside = np.abs(tau) <= half * (1 + 1e-9)
+        i, tau = i[inside], tau[inside]
+        powers = tau[:, None] ** np.arange(5)
+        S[i] += powers
+        B[i] += powers[:, :3, None] * x[i + j][:, None, :]
+    G = S[:, [[0, 1, 2], [1, 2, 3], [2, 3, 4]]]  # normal equations of x ≈ a + b τ + c τ² about t_i
+    ok = np.abs(np.linalg.det(G)) > 1e-12 * np.prod(np.diagonal(G, axis1=1, axis2=2), axis=1)  # 3+ distinct stamps
+    coef = np.zeros((m, 3, 3))
+    coef[ok] = np.linalg.solve(G[ok], B[ok])
+    return np.asarray(coef[:, 1, :], dtype=np.float64)  # b = dx/dt at t_i
+
+
+@dataclass(frozen=True)
+class Velocity:
+    """``t_ns`` (M,) int64 ns and ``v`` (M, 3) m/s world NED on the velocity's own stamps; ``rate_hz`` their median
+    rate; ``source``: ``"velocity"`` (logged) or ``"derived from pose …"``."""
+
+    t_ns: IntArray
+    v: FloatArray
+    rate_hz: float
+    source: str
+
+
+# -- the analysis of one flight ----------------------------------------------------------------------------------------
+
+
+class FlightAnalysis:
+    """One flight analysed once (see the module docstring). ``log``: the loaded flight (not changed); ``params``: the
+    profile (its ``loop.rate_hz`` is the simulator's; the analysis runs at the flight's own, :attr:`params`).
+
+    Not thread-safe: build it, then hand it to one analysis at a time (or compute what a thread needs first)."""
+
+    def __init__(self, log: FlightLog, params: Params) -> None:
+        self.raw = log
+        self.profile = params
+        self.source = (log.metadata.source_file if log.metadata is not None else "") or "log"
+        self._cache: dict[Any, Any] = {}
+
+    @classmethod
+    def of(cls, log_or_flight: FlightLog | FlightAnalysis, params: Params | None = None) -> FlightAnalysis:
+        """``log_or_flight`` itself when it is an analysis, else a new one of the log (``params`` required)."""
+        if isinstance(log_or_flight, FlightAnalysis):
+            return log_or_flight
+        if params is None:
+            raise TypeError("FlightAnalysis.of(log) needs the parameters")
+        return cls(log_or_flight, params)
+
+    # -- cleaning and clock -----------------------------------------------------------------------------------------
+    @cached_property
+    def _cleaned(self) -> tuple[FlightLog, list[str]]:
+        return clean(self.raw)
+
+    @property
+    def log(self) -> FlightLog:
+        """The cleaned log (the loaded one when nothing needed cleaning)."""
+        return self._cleaned[0]
+
+    @cached_property
+    def imu(self) -> Stream:
+        log = self.log
+        if "imu" not in log or not log["imu"].has("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"):
+            have = list(log["imu"].channels) if "imu" in log else "no imu stream"
+            raise MissingStreamError(f"{self.source}: needs 'imu' with accel_* and gyro_* (has {have})")
+        return log["imu"]
+
+    @property
+    def t_ns(self) -> IntArray:
+        """(N,) int64 ns: the IMU stamps, the rows of every per-sample result."""
+        return np.asarray(self.imu.t_ns)
+
+    @cached_property
+    def f_imu(self) -> FloatArray:
+        """(N, 3) m/s², body FRD: the IMU's specific force."""
+        f: FloatArray = self.imu.columns("accel_x", "accel_y", "accel_z")
+        f.flags.writeable = False  # shared
+        return f
+
+    @cached_property
+    def gyro(self) -> FloatArray:
+        """(N, 3) rad/s, body FRD."""
+        g: FloatArray = self.imu.columns("gyro_x", "gyro_y", "gyro_z")
+        g.flags.writeable = False
+        return g
+
+    @cached_property
+    def clock(self) -> FlightClock:
+        """The IMU's clock (the profile's rate for a log without an IMU: what needs one says so itself)."""
+        log = self.log
+        t = np.asarray(log["imu"].t_ns) if "imu" in log else np.zeros(0, dtype=np.int64)
+        return flight_clock(t, self.profile.loop.rate_hz)
+
+    @cached_property
+    def params(self) -> Params:
+        """The profile at the flight's own rate (``loop.rate_hz`` = :attr:`clock`'s ``rate_hz``)."""
+        return at_rate(self.profile, self.clock.rate_hz)
+
+    @property
+    def warnings(self) -> list[str]:
+        """What the cleaning did and what the clock says (another rate than the profile's, gaps)."""
+        return [*self._cleaned[1], *self.clock.warnings]
+
+    # -- the applied wrench and the replay --------------------------------------------------------------------------
+    @cached_property
+    def applied(self) -> tuple[FloatArray, str]:
+        """(N, 6) N, N·m body FRD: the wrench that produced each IMU sample, and its stream."""
+        from replay.estimate import applied_wrench
+
+        w, src = applied_wrench(self.log, self.params, self.t_ns)
+        w.flags.writeable = False
+        return w, src
+
+    @cached_property
+    def replay(self) -> EstimateResult:
+        """The DOBs, the Eq. (8) wrench and the admittance reference over the flight, with their deviation from the
+        log's own ``onboard_estimate`` / ``reference`` (:func:`replay.estimate.estimate`'s result)."""
+        return _replay(self)
+
+    # -- velocity -----------------------------------------------------------------------------------------------------
+    @cached_property
+    def velocity(self) -> Velocity:
+        """The logged ``velocity``, else the one derived from ``pose`` (:func:`derive_velocity`); raises
+        :class:`~replay.errors.MissingStreamError` naming both when the log has neither."""
+        log = self.log
+        if "velocity" in log and log["velocity"].has("vx", "vy", "vz") and len(log["velocity"]) >= 2:
+            v = log["velocity"]
+            vt = np.asarray(v.t_ns)
+            return Velocity(vt, v.columns("vx", "vy", "vz"), 1e9 / float(np.median(np.diff(vt))), "velocity")
+        if "pose" in log and log["pose"].has("x", "y", "z") and len(log["pose"]) >= 3:
+            p = log["pose"]
+            pt = np.asarray(p.t_ns)
+            rate = 1e9 / float(np.median(np.diff(pt)))
+            return Velocity(pt, derive_velocity(pt, p.columns("x", "y", "z")), rate,
+                            f"derived from pose (local line over {VELOCITY_WINDOW_S * 1e3:.0f} ms)")
+        raise MissingStreamError(f"{self.source}: needs stream 'velocity' (vx, vy, vz) or a 'pose' (x, y, z) to "
+                                 f"derive it from, for this estimator's model; the log has {list(log)}")
+
+    # -- what later layers derive --------------------------------------------------------------------------------------
+    def cached(self, key: Any, compute: Callable[[], T]) -> T:
+        """``compute()`` once per ``key`` for this flight (the result is shared: callers must not change it)."""
+        if key not in self._cache:
+            self._cache[key] = compute()
+        out: T = self._cache[key]
+        return out
+
+    def forget(self, *keys: Any) -> None:
+        """Drop cached results (e.g. the replay's table once nothing needs it): ``keys`` of :meth:`cached`, or the
+        names of the properties above (``"replay"``, ``"applied"`` …)."""
+        for k in keys:
+            self._cache.pop(k, None)
+            self.__dict__.pop(k, None) if isinstance(k, str) else None
+
+
+def _replay(flight: FlightAnalysis) -> EstimateResult:
+    """The replay of :attr:`FlightAnalysis.replay` (one function, so that a test can count how often it runs)."""
+    from replay.estimate import replay_flight
+
+    return replay_flight(flight)
