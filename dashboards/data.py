@@ -267,6 +267,13 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
                 raise
             missing.append(f"estimators: {err}")
         release_free_memory()
+    if est is not None:
+        # the comparison (its compiled UKF most of all, which releases the GIL) runs beside the identification and
+        # the logging of the raw streams, on the same analysis (one replay; what both need, e.g. the mass segments,
+        # computed once: FlightAnalysis is thread-safe); the estimators are logged once it is done
+        # (ReviewData.estimators)
+        dob_est = est
+        ests = in_background(lambda: compute_estimators(flight, None, dob_est, compare=compare, strict=strict))
     done()
     step("quality report")
     qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
@@ -298,12 +305,6 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
             if strict:
                 raise
             missing.append(f"event timeline failed: {type(err).__name__}: {err}")
-    if est is not None:
-        # the comparison (its compiled UKF most of all) runs beside the logging of the raw streams; the estimators
-        # are logged once it is done (ReviewData.estimators). It starts after the identification, not beside it:
-        # the two at once would hold both working sets (~0.4 and ~0.6 GB on a 10-minute 1 kHz flight)
-        dob_est = est
-        ests = in_background(lambda: compute_estimators(flight, None, dob_est, compare=compare, strict=strict))
     if "human_wrench_truth" not in log:
         missing.append("truth beside the estimators: the log has no human_wrench_truth")
     if "pose" not in log or not log["pose"].has("qw"):

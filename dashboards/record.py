@@ -381,9 +381,9 @@ def frf_png(frf: dict[str, Any] | None) -> bytes | None:
 
 def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
                summary: str | Callable[[], str] = "", progress: Any = None) -> dict[str, int]:
-    """Log a whole review into ``rec``: signals, estimators, identification, the 3D scene and ``summary`` (text, or
-    a function giving it, called last). The raw streams go first: they need no analysis, so they are logged while
-    a comparison still running in the background (:func:`dashboards.data.prepare`) finishes.
+    """Log a whole review into ``rec``: signals, identification, events, the 3D scene, estimators and ``summary``
+    (text, or a function giving it, called last). Everything that needs no comparison goes first, so it is logged
+    while the comparison still running in the background (:func:`dashboards.data.prepare`) finishes.
     Returns the number of samples sent per time-series entity (the scene's entities included)."""
     from .scene import log_scene
 
@@ -410,12 +410,12 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
     tick("logging identification")  # before the estimators: it needs no comparison, which may still be running
     counts.update(log_identification(rec, clock, paths, data))
     counts.update(log_events(rec, clock, paths, data))
-    tick("logging estimators")
-    counts.update(log_estimators(rec, clock, paths, data))
+    tick("logging 3D scene")  # before the estimators too: it needs no comparison either
+    counts.update(log_scene(rec, clock, paths, data))
     if progress is not None:
         progress.update(1)
-    tick("logging 3D scene")
-    counts.update(log_scene(rec, clock, paths, data))
+    tick("logging estimators")
+    counts.update(log_estimators(rec, clock, paths, data))
     text = summary() if callable(summary) else summary
     if text:
         rec.log(paths("summary"), rr.TextDocument(text, media_type="text/markdown"), static=True)

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from replay.blocks.allocation import Allocator
 
+from .data import truth_series
 from .record import SCENE_RATE_HZ, Clock, Paths, saturation
 
 FloatArray = NDArray[np.float64]
@@ -173,8 +174,8 @@ def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) ->
             counts[path] = counts[f"{path}/thrust"] = len(t)
     handle = np.asarray(params.vehicle.handle, dtype=float)
     forces: list[tuple[str, IntArray, FloatArray, tuple[int, int, int]]] = []
-    if data.estimators is not None and data.estimators.truth is not None:
-        tr = data.estimators.truth
+    tr = truth_series(data.log)  # the log's own truth: the scene need not wait for the comparison
+    if tr is not None:
         forces.append(("truth", tr.t_ns, tr.values[:, :3], (240, 240, 240)))
     if data.estimate is not None:
         tab = data.estimate.table

@@ -47,6 +47,7 @@ from palletrone_logs.frames import quat_to_yaw
 from replay.analysis import horizontal_loop
 from replay.estimate import hold
 from replay.flight import FlightAnalysis
+from replay.lsim import lsim_foh
 from replay.params import AdmittanceAxis, Params
 
 FloatArray = NDArray[np.float64]
@@ -224,7 +225,6 @@ def identify_admittance(log: FlightLog | FlightAnalysis, params: Params | None, 
     v, a = derivatives(y)
     loop = horizontal_loop(params, m=params.nominal.mass if mass_kg is None else mass_kg,
                            derivative_cutoff=params.pid.derivative_cutoff)  # the discrete blocks' filtered D
-    t_grid = np.arange(grid.size) * dt
     channels: dict[str, AdmittanceChannel] = {}
     for j, ch in enumerate(CHANNELS):
         des = _designed(params, ch)
@@ -254,8 +254,8 @@ def identify_admittance(log: FlightLog | FlightAnalysis, params: Params | None, 
         model_M = model_D = None
         if ch in ("x", "y"):
             # Eq. (10): the loop as modelled driven by the measured force, smoothed and fitted alike
-            _, x_model, _ = signal.lsim((loop.G_h.num, loop.G_h.den), u[:, j] - u[0, j], t_grid)
-            vm, am = derivatives(np.asarray(x_model, dtype=float))
+            x_model = lsim_foh(loop.G_h.num, loop.G_h.den, u[:, j] - u[0, j], dt)  # scipy.signal.lsim's method
+            vm, am = derivatives(x_model)
             model_M, _, model_D, _, _, _ = _ls(am[active], vm[active], fj[active], n_eff)
         channels[ch] = AdmittanceChannel(True, None, des.M, des.D, M=M, M_std=M_std, D=D, D_std=D_std, r2=r2,
                                          condition_number=cond, M_ratio=M / des.M, D_ratio=D / des.D,

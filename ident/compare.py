@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
+from scipy import fft as sp_fft
 from scipy import signal
 from scipy.ndimage import uniform_filter1d
 
@@ -242,17 +243,42 @@ def _masked_mean(x: FloatArray, mask: BoolArray, min_n: int) -> FloatArray:
     return out
 
 
+def _lag_rates(x: FloatArray, dt: float) -> FloatArray:
+    """The rate of ``x`` (N,) smoothed over LAG_SMOOTH_S: what :func:`_lag` correlates (the peak is not a slow
+    pulse's)."""
+    k = max(1, round(LAG_SMOOTH_S / dt))
+    out: FloatArray = np.gradient(uniform_filter1d(x, k, mode="nearest"))
+    return out
+
+
+class _Lags:
+    """The lag of each estimate behind one truth channel (N,): the cross-correlation of the smoothed rates at its peak
+    within ±LAG_MAX_S. The truth's transform is taken once for every estimator, and the correlation only for the
+    lags searched: a circular correlation of length >= N + L has no wrap-around at |lag| <= L, so it equals
+    ``scipy.signal.correlate(a, b, "full")`` there (the test compares the two)."""
+
+    def __init__(self, truth: FloatArray, dt: float) -> None:
+        self.dt, self.max_lag = dt, round(LAG_MAX_S / dt)
+        b = _lag_rates(truth, dt)
+        self.ok = bool(np.all(np.isfinite(b))) and len(b) >= 10
+        self.n = len(b)
+        self.nfft = sp_fft.next_fast_len(self.n + self.max_lag + 1, real=True)
+        self.B = np.conj(sp_fft.rfft(b, self.nfft)) if self.ok else None
+
+    def lag(self, est: FloatArray) -> float:
+        """s, the shift of ``est`` (N,) behind the truth."""
+        a = _lag_rates(est, self.dt)
+        if self.B is None or not np.all(np.isfinite(a)) or len(a) != self.n:
+            return float("nan")
+        c = sp_fft.irfft(sp_fft.rfft(a, self.nfft) * self.B, self.nfft)
+        L = min(self.max_lag, self.n - 1)
+        window = np.concatenate([c[self.nfft - L :], c[: L + 1]])  # lags -L … L, ascending (scipy's order)
+        return float((int(np.argmax(window)) - L) * self.dt)
+
+
 def _lag(est: FloatArray, truth: FloatArray, dt: float) -> float:
     """s, the shift of ``est`` behind ``truth`` (N,) at the cross-correlation peak within ±LAG_MAX_S."""
-    k = max(1, round(LAG_SMOOTH_S / dt))  # rates of the 50 ms-smoothed signals: the peak is not a slow pulse's
-    a = np.gradient(uniform_filter1d(est, k, mode="nearest"))
-    b = np.gradient(uniform_filter1d(truth, k, mode="nearest"))
-    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))) or len(a) < 10:
-        return float("nan")
-    c = signal.correlate(a, b, mode="full", method="fft")
-    lags = signal.correlation_lags(len(a), len(b), mode="full")
-    keep = np.abs(lags) <= round(LAG_MAX_S / dt)
-    return float(lags[keep][int(np.argmax(c[keep]))] * dt)
+    return _Lags(truth, dt).lag(est)
 
 
 def _highpass_std(x: FloatArray, mask: BoolArray, fs: float, min_n: int) -> FloatArray:
@@ -387,6 +413,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     min_n = max(2, round(0.2 / dt))
 
     per: dict[str, EstimatorFigures] = {}
+    lag_finders: dict[int, _Lags] = {}
     for name in names:
         if name in errors:
             per[name] = EstimatorFigures(error=errors[name])
@@ -400,7 +427,9 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
             lags = []
             for j in range(4):
                 moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
-                lags.append(_lag(h[valid, j], truth[valid, j], dt) if moving else float("nan"))
+                if moving and j not in lag_finders:  # the truth's transform once, for every estimator
+                    lag_finders[j] = _Lags(np.ascontiguousarray(truth[valid, j]), dt)
+                lags.append(lag_finders[j].lag(np.ascontiguousarray(h[valid, j])) if moving else float("nan"))
             fig.lag_s = _per_channel(np.array(lags), HUMAN_CHANNELS)
         fig.bias_N, fig.bias_Nm = _split(_masked_mean(h, nc & cargo, min_n))
         fig.bias_no_contact_N, fig.bias_no_contact_Nm = _split(_masked_mean(h, nc, min_n))

@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
-from replay.flight import FlightAnalysis
+from replay.flight import FlightAnalysis, OnceCache
 from replay.params import Params
 
 FloatArray = NDArray[np.float64]
@@ -62,14 +62,12 @@ class FlightSignals:
     wrench_source: str
     dt: float
     # what more than one step derives from these signals (the contact mask, the gyro's derivative ...), computed once
-    cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    cache: OnceCache = field(default_factory=OnceCache, repr=False, compare=False)
 
     def cached(self, key: Any, compute: Callable[[], T]) -> T:
-        """``compute()`` once per ``key`` for these signals (the result is shared: callers must not change it)."""
-        if key not in self.cache:
-            self.cache[key] = compute()
-        out: T = self.cache[key]
-        return out
+        """``compute()`` once per ``key`` for these signals (the result is shared: callers must not change it;
+        thread-safe, :class:`replay.flight.OnceCache`)."""
+        return self.cache.get(key, compute)
 
 
 def flight_signals(log: FlightLog | FlightAnalysis, params: Params | None = None) -> FlightSignals:

@@ -147,15 +147,21 @@ def compute_layout(typestore: Any, msgtype: str, raw: bytes | memoryview, encodi
     return Layout(len(buf), leaves, tuple(prefixes))
 
 
+def _field(rows: NDArray[np.uint8], offset: int, dtype: Any, count: int) -> NDArray[Any]:
+    """The field at byte ``offset`` of every row of ``rows`` (m, L) uint8, C-contiguous: (m, count) of ``dtype``, a
+    strided view of the rows (one element per row and count gathered, not each of its bytes)."""
+    dt = np.dtype(dtype)
+    out: NDArray[Any] = np.ndarray((rows.shape[0], count), dt, buffer=rows, offset=offset,
+                                   strides=(rows.shape[1], dt.itemsize))
+    return out
+
+
 def batch_matches(layout: Layout, rows: NDArray[np.uint8]) -> bool:
     """True when every message of ``rows`` (m, L) uint8 has the layout's length and length prefixes."""
     if rows.ndim != 2 or rows.shape[1] != layout.length:
         return False
-    for off, val in layout.prefixes:
-        col = rows[:, off:off + 4]
-        if not np.array_equal(np.ascontiguousarray(col).view("<u4")[:, 0], np.full(rows.shape[0], val, "<u4")):
-            return False
-    return True
+    rows = np.ascontiguousarray(rows)
+    return all(bool(np.all(_field(rows, off, "<u4", 1) == val)) for off, val in layout.prefixes)
 
 
 def decode_rows(layout: Layout, rows: NDArray[np.uint8], paths: Sequence[str]) -> dict[str, NDArray[Any]]:
@@ -164,14 +170,14 @@ def decode_rows(layout: Layout, rows: NDArray[np.uint8], paths: Sequence[str]) -
     Returns ``path -> (m,)`` for scalars or ``(m, count)`` for arrays and sequences of numbers, in the field's dtype.
     """
     out: dict[str, NDArray[Any]] = {}
-    m = rows.shape[0]
+    rows = np.ascontiguousarray(rows)
     for path in paths:
         leaf = layout.leaves.get(path)
         if leaf is None:
             raise KeyError(path)
-        size = np.dtype(leaf.dtype).itemsize
-        block = rows[:, leaf.offset:leaf.offset + size * leaf.count]
-        vals = np.ascontiguousarray(block).view(leaf.dtype).reshape(m, leaf.count)
+        if leaf.offset + np.dtype(leaf.dtype).itemsize * leaf.count > rows.shape[1]:
+            raise LayoutError(f"field {path} runs past the {rows.shape[1]}-byte message")
+        vals = _field(rows, leaf.offset, leaf.dtype, leaf.count).copy()  # a copy: the rows are freed
         out[path] = vals if leaf.is_array else vals[:, 0]
     return out
 
@@ -230,6 +236,10 @@ def stack_equal(raws: Sequence[bytes | memoryview]) -> NDArray[np.uint8] | None:
     return np.frombuffer(b"".join(raws), np.uint8).reshape(len(raws), length)
 
 
+ROW_BATCH = 1 << 15
+"""Rows a :class:`TopicDecoder` gathers before it decodes them (at most ~L × 32 k bytes held)."""
+
+
 class TopicDecoder:
     """Accumulates one topic's messages, batch by batch, into columns for ``paths``.
 
@@ -248,6 +258,8 @@ class TopicDecoder:
         self.parts: list[dict[str, NDArray[Any]]] = []
         self.vectorized = 0
         self.fallback = 0
+        self._pending: list[NDArray[np.uint8]] = []  # equal-length rows not decoded yet (see add_rows)
+        self._pending_n = 0
 
     def _ensure_layout(self, first: bytes | memoryview) -> Layout:
         if self.layout is None:
@@ -258,11 +270,27 @@ class TopicDecoder:
         return self.layout
 
     def add_rows(self, rows: NDArray[np.uint8]) -> None:
+        """Equal-length messages (m, L) uint8. Small batches (one MCAP chunk's messages of a topic: ~700) are
+        gathered and decoded ROW_BATCH rows at a time: the per-batch checks and views cost as much as the decoding
+        of a few hundred rows (10-minute flight: 7,400 batches, 1.1 s -> 0.1 s)."""
         if rows.shape[0] == 0:
             return
-        layout = self._ensure_layout(rows[0].tobytes())
-        if not self.force_fallback and batch_matches(layout, rows):
-            self.parts.append(decode_rows(layout, rows, self.paths))
+        self._ensure_layout(rows[0].tobytes())
+        if self._pending and rows.shape[1] != self._pending[0].shape[1]:
+            self._flush()
+        self._pending.append(rows)
+        self._pending_n += rows.shape[0]
+        if self._pending_n >= ROW_BATCH:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._pending:
+            return
+        rows = self._pending[0] if len(self._pending) == 1 else np.concatenate(self._pending)
+        self._pending, self._pending_n = [], 0
+        assert self.layout is not None
+        if not self.force_fallback and batch_matches(self.layout, rows):
+            self.parts.append(decode_rows(self.layout, rows, self.paths))
             self.vectorized += rows.shape[0]
         else:
             self._fallback([r.tobytes() for r in rows])
@@ -270,6 +298,7 @@ class TopicDecoder:
     def add_raw(self, raws: Sequence[bytes | memoryview]) -> None:
         if not raws:
             return
+        self._flush()  # feed order is kept
         rows = stack_equal(raws)
         if rows is not None:
             self.add_rows(rows)
@@ -284,6 +313,7 @@ class TopicDecoder:
         self.fallback += len(raws)
 
     def finish(self) -> dict[str, NDArray[Any]]:
+        self._flush()
         out: dict[str, NDArray[Any]] = {}
         for p in self.paths:
             chunks = [part[p] for part in self.parts]

@@ -276,9 +276,13 @@ def _enc(encoding: str) -> Encoding:
 
 def _finish(path: Path, topic: str, dec: TopicDecoder | _JsonDecoder, times: list[NDArray[np.int64]]) -> TopicData:
     try:
-        fields = dec.finish()
+        fields = dec.finish()  # decodes the decoder's last gathered rows (rosmsg.ROW_BATCH)
     except LayoutError as err:
         raise CorruptLogError(path, f"topic {topic}: {err}") from err
+    except LogError:
+        raise
+    except Exception as err:  # rosbags SerdeError and friends from the per-message path of those rows
+        raise CorruptLogError(path, f"topic {topic}: a message does not decode ({type(err).__name__}: {err})") from err
     t = np.concatenate(times).astype(np.int64) if times else np.zeros(0, np.int64)
     return TopicData(t, fields, dec.vectorized, dec.fallback)
 
@@ -297,13 +301,25 @@ def _finish_all(path: Path, decs: dict[str, TopicDecoder | _JsonDecoder],
     return out
 
 
+def _windows(ub: NDArray[np.uint8], width: int) -> NDArray[np.uint8]:
+    """Every ``width``-byte window of ``ub`` (n - width + 1, width), a read-only view: what
+    ``numpy.lib.stride_tricks.sliding_window_view`` gives, without its ~25 µs of checks per call (two calls per MCAP
+    chunk and topic)."""
+    if width > ub.shape[0]:
+        return np.zeros((0, width), np.uint8)
+    base = np.ascontiguousarray(ub)
+    w: NDArray[np.uint8] = np.ndarray((base.shape[0] - width + 1, width), np.uint8, buffer=base, strides=(1, 1))
+    w.flags.writeable = False
+    return w
+
+
 def _feed_slices(dec: TopicDecoder | _JsonDecoder, ub: NDArray[np.uint8], start: NDArray[np.int64],
                  length: NDArray[np.int64]) -> None:
     """Feed the messages ``ub[start:start+length]`` to ``dec``: one (m, L) view when they all have one length."""
     if len(start) == 0:
         return
     if isinstance(dec, TopicDecoder) and bool(np.all(length == length[0])) and length[0] > 0:
-        dec.add_rows(np.lib.stride_tricks.sliding_window_view(ub, int(length[0]))[start])
+        dec.add_rows(_windows(ub, int(length[0]))[start])
     else:
         dec.add_raw([ub[a:a + n].tobytes() for a, n in zip(start.tolist(), length.tolist(), strict=True)])
 
@@ -542,7 +558,7 @@ class McapSource(RawSource):
         o = offs.astype(np.int64)
         if o.max() + 31 > ub.shape[0]:
             raise CorruptLogError(self.path, "message index points past its chunk")
-        lens = np.lib.stride_tricks.sliding_window_view(ub, 8)[o + 1].copy().view("<u8")[:, 0].astype(np.int64) - 22
+        lens = _windows(ub, 8)[o + 1].view("<u8")[:, 0].astype(np.int64) - 22
         if bool(np.any(ub[o] != 0x05)) or bool(np.any(lens < 0)) or bool(np.any(o + 31 + lens > ub.shape[0])):
             raise CorruptLogError(self.path, "message index points at no message, or a message runs past its chunk")
         _feed_slices(dec, ub, o + 31, lens)

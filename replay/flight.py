@@ -32,10 +32,10 @@ a warning says which rate was used.
 from __future__ import annotations
 
 import dataclasses
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import cached_property
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any, Generic, TypeVar, overload
 
 import numpy as np
 from numpy.typing import NDArray
@@ -240,6 +240,60 @@ class Velocity:
     source: str
 
 
+class OnceCache:
+    """Results computed once per key, thread-safe: two threads asking for one key at once compute it once (a lock per
+    key, re-entrant: a result may need another of the same thread; acyclic needs cannot deadlock)."""
+
+    def __init__(self) -> None:
+        self.values: dict[Any, Any] = {}
+        self._locks: dict[Any, threading.RLock] = {}
+        self._guard = threading.Lock()
+
+    def get(self, key: Any, compute: Callable[[], T]) -> T:
+        if key not in self.values:
+            with self.lock(key):
+                if key not in self.values:
+                    self.values[key] = compute()
+        out: T = self.values[key]
+        return out
+
+    def lock(self, key: Any) -> threading.RLock:
+        with self._guard:
+            lk = self._locks.get(key)
+            if lk is None:
+                lk = self._locks[key] = threading.RLock()
+            return lk
+
+
+class once(Generic[T]):  # noqa: N801 - used as a decorator, like functools.cached_property
+    """A property computed once per :class:`FlightAnalysis`, by one thread: ``functools.cached_property`` with the
+    analysis's per-name lock (two threads asking at once compute it once; Python 3.12 dropped cached_property's)."""
+
+    def __init__(self, fn: Callable[[Any], T]) -> None:
+        self.fn, self.name = fn, fn.__name__
+        self.__doc__ = fn.__doc__
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    @overload
+    def __get__(self, obj: None, owner: type | None = None) -> once[T]: ...
+
+    @overload
+    def __get__(self, obj: FlightAnalysis, owner: type | None = None) -> T: ...
+
+    def __get__(self, obj: FlightAnalysis | None, owner: type | None = None) -> T | once[T]:
+        if obj is None:
+            return self
+        d = obj.__dict__
+        if self.name not in d:
+            with obj._cache.lock(self.name):
+                if self.name not in d:
+                    d[self.name] = self.fn(obj)
+        out: T = d[self.name]
+        return out
+
+
 # -- the analysis of one flight ----------------------------------------------------------------------------------------
 
 
@@ -247,13 +301,14 @@ class FlightAnalysis:
     """One flight analysed once (see the module docstring). ``log``: the loaded flight (not changed); ``params``: the
     profile (its ``loop.rate_hz`` is the simulator's; the analysis runs at the flight's own, :attr:`params`).
 
-    Not thread-safe: build it, then hand it to one analysis at a time (or compute what a thread needs first)."""
+    Thread-safe: what two threads ask for at once is computed once (a lock per property and per :meth:`cached` key;
+    the review runs the estimator comparison beside the identification on one analysis)."""
 
     def __init__(self, log: FlightLog, params: Params) -> None:
         self.raw = log
         self.profile = params
         self.source = (log.metadata.source_file if log.metadata is not None else "") or "log"
-        self._cache: dict[Any, Any] = {}
+        self._cache = OnceCache()  # cached() results; the locks of the @once properties too
 
     @classmethod
     def of(cls, log_or_flight: FlightLog | FlightAnalysis, params: Params | None = None) -> FlightAnalysis:
@@ -265,7 +320,7 @@ class FlightAnalysis:
         return cls(log_or_flight, params)
 
     # -- cleaning and clock -----------------------------------------------------------------------------------------
-    @cached_property
+    @once
     def _cleaned(self) -> tuple[FlightLog, list[str]]:
         return clean(self.raw)
 
@@ -274,7 +329,7 @@ class FlightAnalysis:
         """The cleaned log (the loaded one when nothing needed cleaning)."""
         return self._cleaned[0]
 
-    @cached_property
+    @once
     def imu(self) -> Stream:
         log = self.log
         if "imu" not in log or not log["imu"].has("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"):
@@ -287,28 +342,24 @@ class FlightAnalysis:
         """(N,) int64 ns: the IMU stamps, the rows of every per-sample result."""
         return np.asarray(self.imu.t_ns)
 
-    @cached_property
+    @once
     def f_imu(self) -> FloatArray:
-        """(N, 3) m/s², body FRD: the IMU's specific force."""
-        f: FloatArray = self.imu.columns("accel_x", "accel_y", "accel_z")
-        f.flags.writeable = False  # shared
-        return f
+        """(N, 3) m/s², body FRD: the IMU's specific force (read-only; a view of the stream when it can be)."""
+        return _channels(self.imu, ("accel_x", "accel_y", "accel_z"))
 
-    @cached_property
+    @once
     def gyro(self) -> FloatArray:
-        """(N, 3) rad/s, body FRD."""
-        g: FloatArray = self.imu.columns("gyro_x", "gyro_y", "gyro_z")
-        g.flags.writeable = False
-        return g
+        """(N, 3) rad/s, body FRD (read-only; a view of the stream when it can be)."""
+        return _channels(self.imu, ("gyro_x", "gyro_y", "gyro_z"))
 
-    @cached_property
+    @once
     def clock(self) -> FlightClock:
         """The IMU's clock (the profile's rate for a log without an IMU: what needs one says so itself)."""
         log = self.log
         t = np.asarray(log["imu"].t_ns) if "imu" in log else np.zeros(0, dtype=np.int64)
         return flight_clock(t, self.profile.loop.rate_hz)
 
-    @cached_property
+    @once
     def params(self) -> Params:
         """The profile at the flight's own rate (``loop.rate_hz`` = :attr:`clock`'s ``rate_hz``)."""
         return at_rate(self.profile, self.clock.rate_hz)
@@ -319,7 +370,7 @@ class FlightAnalysis:
         return [*self._cleaned[1], *self.clock.warnings]
 
     # -- the applied wrench and the replay --------------------------------------------------------------------------
-    @cached_property
+    @once
     def applied(self) -> tuple[FloatArray, str]:
         """(N, 6) N, N·m body FRD: the wrench that produced each IMU sample, and its stream."""
         from replay.estimate import applied_wrench
@@ -328,14 +379,14 @@ class FlightAnalysis:
         w.flags.writeable = False
         return w, src
 
-    @cached_property
+    @once
     def replay(self) -> EstimateResult:
         """The DOBs, the Eq. (8) wrench and the admittance reference over the flight, with their deviation from the
         log's own ``onboard_estimate`` / ``reference`` (:func:`replay.estimate.estimate`'s result)."""
         return _replay(self)
 
     # -- velocity -----------------------------------------------------------------------------------------------------
-    @cached_property
+    @once
     def velocity(self) -> Velocity:
         """The logged ``velocity``, else the one derived from ``pose`` (:func:`derive_velocity`); raises
         :class:`~replay.errors.MissingStreamError` naming both when the log has neither."""
@@ -356,17 +407,25 @@ class FlightAnalysis:
     # -- what later layers derive --------------------------------------------------------------------------------------
     def cached(self, key: Any, compute: Callable[[], T]) -> T:
         """``compute()`` once per ``key`` for this flight (the result is shared: callers must not change it)."""
-        if key not in self._cache:
-            self._cache[key] = compute()
-        out: T = self._cache[key]
-        return out
+        return self._cache.get(key, compute)
 
     def forget(self, *keys: Any) -> None:
         """Drop cached results (e.g. the replay's table once nothing needs it): ``keys`` of :meth:`cached`, or the
         names of the properties above (``"replay"``, ``"applied"`` …)."""
         for k in keys:
-            self._cache.pop(k, None)
+            self._cache.values.pop(k, None)
             self.__dict__.pop(k, None) if isinstance(k, str) else None
+
+
+def _channels(s: Stream, names: tuple[str, ...]) -> FloatArray:
+    """Channels ``names`` of ``s`` (N, k), read-only: a view of its data when adjacent (no copy), else a copy."""
+    idx = [s.channels.index(c) for c in names]
+    if idx == list(range(idx[0], idx[0] + len(idx))):
+        out: FloatArray = np.asarray(s.data)[:, idx[0] : idx[0] + len(idx)].view()
+    else:
+        out = s.columns(*names)
+    out.flags.writeable = False
+    return out
 
 
 def _replay(flight: FlightAnalysis) -> EstimateResult:

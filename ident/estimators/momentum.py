@@ -78,15 +78,24 @@ def momentum_estimate(inp: FlightInputs, engine: str = "numba", name: str = "mom
     m, J, dt = inp.mass, inp.inertia, inp.dt
     v, R = inp.velocity, inp.rotation  # may raise MissingStreamError naming 'velocity' / 'pose'
     t0 = time.perf_counter()
+    # each temporary (N, 3) freed as soon as it is used (~14 MB apiece on a 10-minute 1 kHz flight)
     u_f = to_world(R, inp.applied[:, :3])
     u_f[:, 2] += m * inp.gravity  # R F_p + m̄ g e_z, world NED (Eq. 1)
-    w_f = run(m * v, u_f, inp.translational_cutoffs, dt)  # world NED
+    p_f = m * v
+    w_f = run(p_f, u_f, inp.translational_cutoffs, dt)  # world NED
+    del u_f, p_f
     w = inp.gyro
-    u_t = inp.applied[:, 3:] - np.cross(w, J * w)  # T_p - ω × J̄ω, body FRD (Eq. 1)
-    w_t = run(J * w, u_t, inp.rotational_cutoffs, dt)
-    E_f = to_body(R, w_f)
+    p_t = J * w
+    u_t = inp.applied[:, 3:] - np.cross(w, p_t)  # T_p - ω × J̄ω, body FRD (Eq. 1)
+    w_t = run(p_t, u_t, inp.rotational_cutoffs, dt)
+    del p_t, u_t
+    wrench = np.empty((inp.n, 6))
+    wrench[:, :3] = to_body(R, w_f)
+    del w_f
+    wrench[:, 3:] = w_t
+    del w_t
     seconds = time.perf_counter() - t0
-    human = phri_wrench(E_f, w_t, inp.handle_arm)  # Eq. (8)
-    return EstimatorOutput(name, inp.t_ns, np.hstack([E_f, w_t]), human, seconds,
+    human = phri_wrench(wrench[:, :3], wrench[:, 3:], inp.handle_arm)  # Eq. (8)
+    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds,
                            notes={"engine": engine, "gain_translational": inp.translational_cutoffs.tolist(),
                                   "gain_rotational": inp.rotational_cutoffs.tolist()})

@@ -70,8 +70,8 @@ Z_ANGLES = 9  # hx rows 9-11 are the angles: their residuals are wrapped to [-π
 @njit(cache=True, fastmath=_FASTMATH, inline="always")
 def _trig(x: FloatArray, out: FloatArray) -> None:  # pragma: no cover - jit
     """cos φ, sin φ, cos θ, sin θ, cos ψ, sin ψ of the state's Euler angles into ``out`` (6,)."""
-    out[0], out[1], out[2], out[3] = np.cos(x[6]), np.sin(x[6]), np.cos(x[7]), np.sin(x[7])
-    out[4], out[5] = np.cos(x[8]), np.sin(x[8])
+    for j in range(3):
+        out[2 * j], out[2 * j + 1] = np.cos(x[ANGLES + j]), np.sin(x[ANGLES + j])
 
 
 @njit(cache=True, fastmath=_FASTMATH, inline="always")
@@ -158,7 +158,7 @@ def residual_z(a: FloatArray, b: FloatArray) -> FloatArray:
     """``a - b`` with the attitude components (9-11 of a 12-vector) wrapped to [-π, π)."""
     y: FloatArray = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
     if len(y) == 12:
-        y[9:] = (y[9:] + np.pi) % (2.0 * np.pi) - np.pi
+        y[Z_ANGLES:] = (y[Z_ANGLES:] + np.pi) % (2.0 * np.pi) - np.pi
     return y
 
 
@@ -181,7 +181,7 @@ def _chol(A: FloatArray, n: int, L: FloatArray) -> None:  # pragma: no cover - j
         for k in range(j):
             d -= Lj[k] * Lj[k]
         if not d > 0.0:  # NaN too (a division by zero in the model)
-            raise EstimatorError("UKF covariance lost positive definiteness")
+            raise EstimatorError("UKF covariance lost positive definiteness (or became NaN)")
         ljj = np.sqrt(d)
         Lj[j] = ljj
         inv = 1.0 / ljj
@@ -219,7 +219,12 @@ def _sigma_pair(x: FloatArray, L: FloatArray, r: int, scale: float, c0: FloatArr
         if d == 0.0:
             cp[2 * j], cp[2 * j + 1], cm[2 * j], cm[2 * j + 1] = ca, sa, ca, sa
         else:  # cos(a ± d) = cos a cos d ∓ sin a sin d, sin(a ± d) = sin a cos d ± cos a sin d
-            cd, sd = np.cos(d), np.sin(d)
+            if abs(d) < 0.03125:  # the usual spread: Taylor series, the next terms below 1e-17 relative
+                d2 = d * d
+                sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0)))
+                cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
+            else:
+                cd, sd = np.cos(d), np.sin(d)
             cp[2 * j], cp[2 * j + 1] = ca * cd - sa * sd, sa * cd + ca * sd
             cm[2 * j], cm[2 * j + 1] = ca * cd + sa * sd, sa * cd - ca * sd
 

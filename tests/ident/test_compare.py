@@ -119,3 +119,23 @@ def test_cli_errors(tmp_path: Path, gust: FlightLog, capsys: pytest.CaptureFixtu
     broken.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)  # an MCAP magic and nothing valid after it
     assert main([str(broken), "-o", str(tmp_path / "y.parquet")]) == 2
     assert "broken.mcap" in capsys.readouterr().err and not (tmp_path / "y.parquet").exists()
+
+
+@pytest.mark.parametrize(("shift", "dt"), [(37, 1e-3), (-12, 1e-3), (9, 4e-3), (0, 2e-3)])
+def test_lag_window_matches_full_correlation(shift: int, dt: float) -> None:
+    # the lag of ident.compare (one truth transform, only |lag| <= 0.5 s correlated) against the textbook full
+    # cross-correlation of scipy.signal.correlate on the same smoothed rates, on a known shift of a random push
+    from scipy import signal as sig
+
+    from ident.compare import LAG_MAX_S, _lag_rates, _Lags
+
+    rng = np.random.default_rng(abs(shift) + 1)
+    truth = np.convolve(rng.normal(size=6000), np.ones(40) / 40, mode="same") * 20.0
+    est = np.roll(truth, shift) + rng.normal(scale=0.05, size=truth.size)
+    a, b = _lag_rates(est, dt), _lag_rates(truth, dt)
+    c = sig.correlate(a, b, mode="full", method="direct")
+    lags = sig.correlation_lags(len(a), len(b), mode="full")
+    keep = np.abs(lags) <= round(LAG_MAX_S / dt)
+    expected = lags[keep][int(np.argmax(c[keep]))] * dt
+    assert _Lags(truth, dt).lag(est) == pytest.approx(expected, abs=1e-15)
+    assert expected == pytest.approx(shift * dt, abs=dt)

@@ -89,7 +89,7 @@ def test_missing_stream_is_named(cargo4: FlightInputs) -> None:
     # without velocity the momentum observer derives it from the pose (replay.flight); without either it names them
     log = FlightLog({n: s for n, s in cargo4.log.items() if n not in ("velocity", "pose")}, cargo4.log.metadata)
     inp = FlightInputs(log, PAPER)
-    with pytest.raises(MissingStreamError, match="'velocity'.*'pose'"):
+    with pytest.raises(MissingStreamError, match=r"'velocity'.*'pose'"):
         run_estimator("momentum", inp)
     assert run_estimator("kf", inp).human.shape == (inp.n, 4)  # the residual KF needs no velocity
     assert set(ESTIMATORS) >= {"dob", "kf", "ukf", "momentum"}

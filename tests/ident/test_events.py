@@ -80,7 +80,7 @@ def test_a_downdraft_that_reverts_is_a_disturbance_not_a_cargo_segment() -> None
     assert len(rep["mass_segments"]) == 1, rep["mass_segments"]
     assert rep["mass_segments"][0]["mass_kg"] == pytest.approx(7.635, abs=0.1)
     dist = rep["events"]["disturbances"]
-    assert dist and all(2.5 <= d["t_start_s"] and d["t_end_s"] <= 7.6 for d in dist), dist
+    assert dist and all(d["t_start_s"] >= 2.5 and d["t_end_s"] <= 7.6 for d in dist), dist
     assert max(d["t_end_s"] for d in dist) - min(d["t_start_s"] for d in dist) >= 3.0  # the downdraft's span
     assert cmp["disturbances"] == dist
 
@@ -113,7 +113,7 @@ def test_the_sample_scenarios_at_500hz_give_their_true_events(tmp_path: Path, sc
     else:
         assert len(segs) == 1
         dist = rep["events"]["disturbances"]
-        assert len(dist) == 1 and 0.8 <= dist[0]["t_start_s"] and dist[0]["t_end_s"] <= 3.0, dist
+        assert len(dist) == 1 and dist[0]["t_start_s"] >= 0.8 and dist[0]["t_end_s"] <= 3.0, dist
     assert rep["events"] == cmp["events"]
 
 
