@@ -59,6 +59,7 @@ class Estimators:
     report: dict[str, Any] | None
     source: str
     notes: list[str] = field(default_factory=list)
+    rows: list[dict[str, Any]] | None = field(default=None, repr=False)  # comparison_rows(), once computed
 
 
 @dataclass
@@ -97,7 +98,7 @@ class ReviewData:
         return self.pending_estimators
 
 
-def in_background(fn: Callable[[], T]) -> Future[T]:
+def in_background(fn: Callable[[], T], name: str = "palletrone-review-compare") -> Future[T]:
     """``fn()`` in a daemon thread (an interrupted review does not wait for it); its result or exception in the
     future. Worth it for work that releases the GIL: the compiled estimator loops (``nogil``) and numpy."""
     fut: Future[T] = Future()
@@ -110,7 +111,7 @@ def in_background(fn: Callable[[], T]) -> Future[T]:
         except BaseException as err:  # handed to the reader of the future
             fut.set_exception(err)
 
-    threading.Thread(target=run, name="palletrone-review-compare", daemon=True).start()
+    threading.Thread(target=run, name=name, daemon=True).start()
     return fut
 
 
@@ -322,6 +323,8 @@ def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:
     """One row per estimator: RMSE per channel against the truth (interpolated onto the estimator's stamps; the
     comparison report's ``rmse_N``/``rmse_Nm`` instead when it ran), or, on a log without truth, the RMS difference
     from the DOB; lag and µs/sample from the comparison report when it ran."""
+    if ests.rows is not None:  # the summary's text and markdown both show them: computed once
+        return ests.rows
     rows: list[dict[str, Any]] = []
     ref = ests.truth
     against = "truth" if ref is not None else "dob"
@@ -346,6 +349,7 @@ def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:
         row["lag_s"] = _scalar(rep.get("lag_s"))
         row["us_per_sample"] = _scalar(rep.get("us_per_sample"))
         rows.append(row)
+    ests.rows = rows
     return rows
 
 

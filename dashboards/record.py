@@ -50,6 +50,7 @@ from __future__ import annotations
 import io
 import weakref
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,7 +63,7 @@ from palletrone_logs.memory import release_free_memory
 from palletrone_logs.model import Stream
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
-from .data import CHANNELS, EstimatorSeries, ReviewData
+from .data import CHANNELS, EstimatorSeries, ReviewData, in_background
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -252,8 +253,10 @@ def _steps(t0_ns: int, segs: list[dict[str, Any]], key: str = "mass_kg") -> tupl
     return np.asarray(t, dtype=np.int64), np.asarray(v, dtype=float)
 
 
-def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
-    """``ident/…``: mass segments and routes (steps), the recursive estimate, 50 ms bins, inertia, FRF plot."""
+def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData,
+                       frf_plot: Future[bytes | None] | None = None) -> dict[str, int]:
+    """``ident/…``: mass segments and routes (steps), the recursive estimate, 50 ms bins, inertia, FRF plot
+    (``frf_plot``: the PNG being drawn already, else drawn here)."""
     counts: dict[str, int] = {}
     idn = data.ident
     if idn is None:
@@ -275,7 +278,7 @@ def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data
                                                            [(127, 140, 141)])
     rec.log(paths("ident", "inertia"), rr.TextDocument(inertia_markdown(rep), media_type="text/markdown"),
             static=True)
-    png = frf_png(rep.get("frf"))
+    png = frf_plot.result() if frf_plot is not None else frf_png(rep.get("frf"))
     if png is not None:
         rec.log(paths("ident", "frf"), rr.EncodedImage(contents=png, media_type="image/png"), static=True)
     return counts
@@ -342,14 +345,12 @@ def frf_png(frf: dict[str, Any] | None) -> bytes | None:
     identified mass) and the nominal Ā_h (Eq. 11); ``None`` without an FRF."""
     if not frf or not frf.get("freq_hz"):
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global figure state (drawn in a thread of its own)
 
     f = np.asarray(frf["freq_hz"], dtype=float)
     keep = f > 0
-    fig, (ax_m, ax_p, ax_c) = plt.subplots(3, 1, figsize=(8, 7), sharex=True, height_ratios=[3, 2, 1])
+    fig = Figure(figsize=(8, 7))
+    ax_m, ax_p, ax_c = fig.subplots(3, 1, sharex=True, height_ratios=[3, 2, 1])
     for key, label, style in (("H1", "empirical H1", "o-"), ("model", "model A_h, Eq. (10)", "-"),
                               ("nominal", "nominal Ā_h, Eq. (11)", "--")):
         curve = frf.get(key)
@@ -375,7 +376,6 @@ def frf_png(frf: dict[str, Any] | None) -> bytes | None:
     fig.subplots_adjust(left=0.1, right=0.98, top=0.94, bottom=0.08, hspace=0.12)
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
-    plt.close(fig)
     return buf.getvalue()
 
 
@@ -397,6 +397,10 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
         if progress is not None:
             progress.set_postfix_str(label)
 
+    frf_plot: Future[bytes | None] | None = None
+    if data.ident is not None:  # the FRF plot drawn beside the raw streams' logging (matplotlib: ~1.5 s)
+        frf = data.ident.report.get("frf")
+        frf_plot = in_background(lambda: frf_png(frf), name="palletrone-review-frf-plot")
     for name, s in log.items():
         tick(f"logging {name}")
         if len(s) == 0:
@@ -408,7 +412,7 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
     if progress is not None:
         progress.update(1)
     tick("logging identification")  # before the estimators: it needs no comparison, which may still be running
-    counts.update(log_identification(rec, clock, paths, data))
+    counts.update(log_identification(rec, clock, paths, data, frf_plot))
     counts.update(log_events(rec, clock, paths, data))
     tick("logging 3D scene")  # before the estimators too: it needs no comparison either
     counts.update(log_scene(rec, clock, paths, data))

@@ -163,6 +163,7 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
         if np.isfinite(seg.mass_kg):
             extra[a:b] = (seg.mass_kg - m_bar) * sig.f_imu[a:b]
     wrench[:, :3] += _q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)
+    del extra
     # the handle vector ᴮp_h - ᴮp_c per segment: the geometry's, shifted by the segment's identified CoM offset
     base_vec = (np.asarray(flight.params.vehicle.handle, dtype=float)
                 - np.asarray(flight.params.vehicle.com, dtype=float))
@@ -217,18 +218,16 @@ def moment_disturbances(wrench: FloatArray, t_s: FloatArray, dt: float, quiet: B
     0 … N); ``handle_vectors``: per segment ᴮp_h - ᴮp_c (3,) m, body FRD."""
     n = len(t_s)
     k = max(1, round(0.1 / dt))
-    w = uniform_filter1d(wrench, k, axis=0, mode="nearest")
-    base = np.zeros_like(w)
-    r = np.zeros((n, 3))
+    d = uniform_filter1d(wrench, k, axis=0, mode="nearest")  # then less each segment's static level, in place
+    m = np.zeros((n, 3))
     for i, (a, b) in enumerate(itertools.pairwise(bounds)):
         if b <= a:
             continue
         q = np.flatnonzero(quiet[a:b]) + a
-        base[a:b] = np.median(w[q] if len(q) >= k else w[a:b], axis=0)
-        r[a:b] = handle_vectors[min(i, len(handle_vectors) - 1)] if handle_vectors else 0.0
-    d = w - base
+        d[a:b] -= np.median(d[q] if len(q) >= k else d[a:b], axis=0)
+        if handle_vectors:  # Eq. (2): the moment a force at the handle has about the CoM
+            m[a:b] = np.cross(handle_vectors[min(i, len(handle_vectors) - 1)], d[a:b, :3])
     f, tq = d[:, :3], d[:, 3:]
-    m = np.cross(r, f)  # Eq. (2): the moment a force at the handle has about the CoM
     m_yz, t_yz = m[:, 1:], tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
     mag = np.linalg.norm(m_yz, axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -161,20 +161,36 @@ def _with_com_height(A: FloatArray, T: FloatArray, F: FloatArray, block: int,
     n = len(A)
     if n < 4 * block or block < 1:
         return None
-    z = np.zeros(n)
-    X = np.concatenate([np.column_stack([A[:, 0], z, -F[:, 1]]), np.column_stack([z, A[:, 1], F[:, 0]])])
-    y = np.concatenate([T[:, 0], T[:, 1]])
-    G = X.T @ X
+    # the stacked rows X = [[a_x, 0, -F_y], [0, a_y, F_x]], y = [T_x, T_y] enter only through their products: the
+    # normal equations are built from the products' sums (whole flight) and block sums (bootstrap), without
+    # stacking copies of the segment (~150 MB less on a 10-minute 1 kHz segment)
+    nb = n // block
+    ax, ay, fx, fy, tx, ty = A[:, 0], A[:, 1], F[:, 0], F[:, 1], T[:, 0], T[:, 1]
+    products = {  # (G or r entry) -> the per-row product
+        "g00": lambda: ax * ax, "g11": lambda: ay * ay, "g22": lambda: fy * fy + fx * fx,
+        "g02": lambda: -(ax * fy), "g12": lambda: ay * fx,
+        "r0": lambda: ax * tx, "r1": lambda: ay * ty, "r2": lambda: fx * ty - fy * tx,
+    }
+    tot: dict[str, float] = {}
+    blk: dict[str, FloatArray] = {}
+    for key, fn in products.items():
+        p = fn()
+        tot[key] = float(p.sum())
+        blk[key] = p[: nb * block].reshape(nb, block).sum(axis=1)
+        del p
+
+    def normal(v: Any, zero: Any) -> tuple[Any, Any]:
+        G_ = np.array([[v["g00"], zero, v["g02"]], [zero, v["g11"], v["g12"]], [v["g02"], v["g12"], v["g22"]]])
+        return G_, np.array([v["r0"], v["r1"], v["r2"]])
+
+    G, rhs = normal(tot, 0.0)
     scale = np.sqrt(np.maximum(np.diag(G), 1e-30))
     if not np.linalg.cond(G / np.outer(scale, scale)) <= COND_MAX:
         return None
-    theta = np.linalg.solve(G, X.T @ y)
+    theta = np.linalg.solve(G, rhs)
     # block bootstrap of the normal equations (both axes' rows of a block travel together)
-    nb = n // block
-    Xb = np.concatenate([X[: nb * block].reshape(nb, block, 3), X[n : n + nb * block].reshape(nb, block, 3)], axis=1)
-    yb = np.concatenate([y[: nb * block].reshape(nb, block), y[n : n + nb * block].reshape(nb, block)], axis=1)
-    Gb = np.einsum("bki,bkj->bij", Xb, Xb)
-    rb = np.einsum("bki,bk->bi", Xb, yb)
+    Gb, rb = normal(blk, np.zeros(nb))  # (3, 3, nb), (3, nb)
+    Gb, rb = np.moveaxis(Gb, -1, 0), np.moveaxis(rb, -1, 0)
     picks = np.random.default_rng(0).integers(0, nb, (draws, nb))  # deterministic report
     est = np.linalg.solve(Gb[picks].sum(axis=1), rb[picks].sum(axis=1)[..., None])[..., 0]
     std: FloatArray = np.std(est, axis=0)[:2]
