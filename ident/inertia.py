@@ -16,6 +16,7 @@ SNR); otherwise its value is reported as ``None``, never as a number.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +33,7 @@ from replay.params import Params
 from .mass import FlightSignals, MassResult
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.intp]
 SNR_MIN = 5.0
 COND_MAX = 1e3
 MIN_FIT_S = 1.0
@@ -104,14 +106,18 @@ def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: Mas
 
         idx = idx[quiet_mask(s, params.nominal.handle_arm, 1.5, 0.5)[idx]]
     idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
-    A = alpha[idx]
-    T = torque[idx]
-    F = _force_sources(log, params, s)[idx]  # actuators' force, body FRD: what a CoM height turns into roll/pitch
+    # a run of consecutive samples (the usual case: a segment with truth) is taken as views, not copies (~56 MB on
+    # a 10-minute 1 kHz segment)
+    rows: slice | IntArray = (slice(int(idx[0]), int(idx[-1]) + 1)
+                              if len(idx) and int(idx[-1]) - int(idx[0]) + 1 == len(idx) else idx)
+    A = alpha[rows]
+    T = torque[rows]
+    F = _force_sources(log, params, s)[rows]  # actuators' force, body FRD: what a CoM height turns into roll/pitch
     J0 = np.asarray(params.nominal.inertia, dtype=float)
     block = round(0.5 / s.dt)
     com_z: float | None = None
     for _ in range(2):  # gyroscopic term W x J W with the current estimate
-        w = s.gyro[idx]
+        w = s.gyro[rows]
         T_eff = T - np.cross(w, w * J0)
         J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(float(A[:, i] @ A[:, i]), 1e-30)) for i in range(3)])
         std = _bootstrap_std(A, T_eff, block)
@@ -166,7 +172,7 @@ def _with_com_height(A: FloatArray, T: FloatArray, F: FloatArray, block: int,
     # stacking copies of the segment (~150 MB less on a 10-minute 1 kHz segment)
     nb = n // block
     ax, ay, fx, fy, tx, ty = A[:, 0], A[:, 1], F[:, 0], F[:, 1], T[:, 0], T[:, 1]
-    products = {  # (G or r entry) -> the per-row product
+    products: dict[str, Callable[[], FloatArray]] = {  # (G or r entry) -> the per-row product
         "g00": lambda: ax * ax, "g11": lambda: ay * ay, "g22": lambda: fy * fy + fx * fx,
         "g02": lambda: -(ax * fy), "g12": lambda: ay * fx,
         "r0": lambda: ax * tx, "r1": lambda: ay * ty, "r2": lambda: fx * ty - fy * tx,

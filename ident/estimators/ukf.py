@@ -40,6 +40,7 @@ replaced).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -233,9 +234,10 @@ def _sigma_pair(x: FloatArray, L: FloatArray, r: int, scale: float, c0: FloatArr
 def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, R_full: FloatArray, u: FloatArray,
               z_imu: FloatArray, z_pose: FloatArray, pose_new: NDArray[np.bool_], dt: float, m_bar: float,
               J: FloatArray, r_h: FloatArray, g: float, augmented: bool, wm0: float, wc0: float,
-              lam: float) -> FloatArray:  # pragma: no cover - jit
+              lam: float, keep: NDArray[np.int64]) -> FloatArray:  # pragma: no cover - jit
     """filterpy's ``predict`` then ``update`` at every sample (arguments as :class:`UkfSetup`; ``wm0``, ``wc0``, λ:
-    :func:`weights`); the states (N, n).
+    :func:`weights`); the states ``keep`` (N, len(keep)) (the estimator needs 9 or 10 of the 18 or 19: half the
+    memory on a long flight).
 
     Merwe sigma points: x and the pairs x ± c L[:, r], r < n (c = √(n + λ), L = chol P: filterpy's rows of the upper
     factor), weighted Wm0 / Wc0 and w = 1 / (2c²) each. The unscented transform's sums Σ_i W_i (f_i - f̄)(f_i - f̄)ᵀ
@@ -256,10 +258,12 @@ def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, 
     scale = np.sqrt(n + lam)
     w = 0.5 / (n + lam)
     c0, c1 = FX_CURVED
-    out = np.empty((N, n))
+    nk = keep.shape[0]
+    out = np.empty((N, nk))
     x = x0.copy()
     P = P0.copy()
-    out[0] = x
+    for j in range(nk):
+        out[0, j] = x[keep[j]]
     L = np.zeros((n, n))
     sp, sm, f0, fp, fm, xbar = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     t0, tp, tm = np.empty(6), np.empty(6), np.empty(6)
@@ -413,7 +417,8 @@ def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, 
                     acc += Ya[j] * Yb[j]
                 P[a, b] -= acc
                 P[b, a] = P[a, b]
-        out[k] = x
+        for j in range(nk):
+            out[k, j] = x[keep[j]]
     return out
 
 
@@ -494,12 +499,17 @@ def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
                     dt, m, np.ascontiguousarray(J), np.ascontiguousarray(inp.handle_vector), inp.gravity, augmented)
 
 
-def run_numba(su: UkfSetup) -> FloatArray:
-    """The compiled UKF: states (N, n)."""
+def run_numba(su: UkfSetup, keep: Sequence[int] | None = None) -> FloatArray:
+    """The compiled UKF: states (N, n), or only the states ``keep`` (N, len(keep)) in that order."""
     Wm, Wc, lam = weights(su.n)
+    cols = np.asarray(range(su.n) if keep is None else keep, dtype=np.int64)
     out: FloatArray = _ukf_loop(su.x0, su.P0, su.Q, su.R_imu, su.R_full, su.u, su.z_imu, su.z_pose, su.pose_new,
-                                su.dt, su.m_bar, su.J, su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam)
+                                su.dt, su.m_bar, su.J, su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam, cols)
     return out
+
+
+OUTPUT_STATES = (6, 7, 8, 12, 13, 14, 15, 16, 17)
+"""The states the estimator's output is made of (:func:`from_states`): the attitude, F_e and τ_e (and Δm, 18)."""
 
 
 def run_filterpy(su: UkfSetup) -> FloatArray:
@@ -553,28 +563,30 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
     inp.rotation  # noqa: B018 - raises MissingStreamError naming 'pose' before the clock starts
     t0 = time.perf_counter()
     su = setup(inp, augmented)
-    X = run_numba(su) if engine == "numba" else run_filterpy(su)
+    keep = OUTPUT_STATES + ((18,) if augmented else ())
+    X = run_numba(su, keep) if engine == "numba" else run_filterpy(su)[:, list(keep)]
+    n_states = su.n
     del su  # its input copies (~60 MB on a 10-minute 1 kHz flight) before the states become wrenches
     seconds = time.perf_counter() - t0
-    return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine)
+    return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
 
 
 def from_states(inp: FlightInputs, X: FloatArray, augmented: bool, seconds: float, name: str,
-                engine: str) -> EstimatorOutput:
-    """Turn UKF states (N, n) into the estimator output."""
+                engine: str, n_states: int) -> EstimatorOutput:
+    """Turn the UKF states :data:`OUTPUT_STATES` (N, 9; with Δm (N, 10)) into the estimator output."""
     from replay.rotations import matrix_from_euler
 
     F_b = np.empty((len(X), 3))
     for a in range(0, len(X), 8192):  # in pieces: no (N, 3, 3) rotation of the whole flight (~43 MB for 10 min)
-        R = matrix_from_euler(X[a : a + 8192, 6:9])
-        F_b[a : a + 8192] = np.einsum("nji,nj->ni", R, X[a : a + 8192, 12:15])  # Rᵀ F_e, body FRD
-    tau = X[:, 15:18]
+        R = matrix_from_euler(X[a : a + 8192, 0:3])
+        F_b[a : a + 8192] = np.einsum("nji,nj->ni", R, X[a : a + 8192, 3:6])  # Rᵀ F_e, body FRD
+    tau = X[:, 6:9]
     extra: dict[str, FloatArray] = {}
     if augmented:
         tau = tau + np.cross(inp.handle_vector, F_b)  # Eq. (2): τ_e + (ᴮp_h - ᴮp_c) × H_f
         human = np.column_stack([F_b, tau[:, 2]])
-        extra["delta_m_kg"] = X[:, 18].copy()
+        extra["delta_m_kg"] = X[:, 9].copy()
     else:
         human = phri_wrench(F_b, tau, inp.handle_arm)  # Eq. (8)
     return EstimatorOutput(name, inp.t_ns, np.hstack([F_b, tau]), human, seconds, extra,
-                           notes={"engine": engine, "augmented": augmented, "states": X.shape[1]})
+                           notes={"engine": engine, "augmented": augmented, "states": n_states})
