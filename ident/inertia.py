@@ -25,7 +25,6 @@ from numpy.typing import NDArray
 from scipy.signal import savgol_filter
 
 from palletrone_logs import FlightLog
-from replay.blocks.allocation import Allocator
 from replay.estimate import hold
 from replay.flight import FlightAnalysis
 from replay.params import Params
@@ -72,12 +71,11 @@ def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -
 def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, FloatArray | None, str]:
     """The wrench (N, 6) about the body origin, the human torque (N, 3) about the CoM (or None), and their source;
     the same for every mass segment."""
-    alloc = Allocator.from_geometry(params.vehicle.rotors)
-    if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):
-        act = log["actuators"]
-        w = alloc.forward(act.columns(*(f"thrust_{i}" for i in range(1, 5))),
-                          act.columns(*(f"servo_{i}" for i in range(1, 5))))
-        w = hold(np.asarray(act.t_ns), w, s.t_ns)
+    from .mass import actuator_wrench
+
+    measured = actuator_wrench(log, params, s)
+    if measured is not None:
+        w = measured
         src = "actuators"
     else:
         w = s.applied

@@ -87,6 +87,25 @@ def _signals(flight: FlightAnalysis) -> FlightSignals:
     return FlightSignals(t, (t - t[0]) * 1e-9, flight.f_imu, flight.gyro, w, e_f, e_t, src, flight.clock.dt_s)
 
 
+def actuator_wrench(log: FlightLog, params: Params, s: FlightSignals) -> FloatArray | None:
+    """The wrench (N, 6) N, N·m body FRD the logged actuators (thrust, servo angle) produce, held on the IMU stamps,
+    or ``None`` without them; once per flight (the handle arm and the inertia both use it)."""
+    def compute() -> FloatArray | None:
+        if "actuators" not in log or not log["actuators"].has("thrust_1", "servo_1"):
+            return None
+        from replay.blocks.allocation import Allocator
+        from replay.estimate import hold
+
+        act = log["actuators"]
+        w = Allocator.from_geometry(params.vehicle.rotors).forward(
+            act.columns(*(f"thrust_{i}" for i in range(1, 5))), act.columns(*(f"servo_{i}" for i in range(1, 5))))
+        out: FloatArray = hold(np.asarray(act.t_ns), w, s.t_ns)
+        out.flags.writeable = False  # shared
+        return out
+
+    return s.cached(("actuator_wrench", id(log), id(params)), compute)
+
+
 def flight_mass(flight: FlightAnalysis) -> MassResult:
     """:func:`identify_mass` of the flight with the default thresholds, once per flight (identification, the
     comparison's cargo segments and the review share it)."""
@@ -471,15 +490,8 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
     qb, qa = discretize([lowpass_tf(qp.cutoff, qp.order, qp.damping)[0]], lowpass_tf(qp.cutoff, qp.order,
                                                                                         qp.damping)[1],
                         s.dt, params.loop.discretization)
-    force = s.applied[:, :3]
-    if "actuators" in log and log["actuators"].has("thrust_1", "servo_1"):  # measured: no actuator lag in H
-        from replay.blocks.allocation import Allocator
-        from replay.estimate import hold
-
-        act = log["actuators"]
-        w = Allocator.from_geometry(params.vehicle.rotors).forward(
-            act.columns(*(f"thrust_{i}" for i in range(1, 5))), act.columns(*(f"servo_{i}" for i in range(1, 5))))
-        force = hold(np.asarray(act.t_ns), w[:, :3], s.t_ns)
+    measured = actuator_wrench(log, params, s)  # measured: no actuator lag in H
+    force = s.applied[:, :3] if measured is None else measured[:, :3]
     X_all, y_all = [], []
     for seg in segments:
         a = int(np.searchsorted(s.t_s, seg.t_start_s))
