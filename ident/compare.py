@@ -244,7 +244,7 @@ def _masked_mean(x: FloatArray, mask: BoolArray, min_n: int) -> FloatArray:
 
 
 def _lag_rates(x: FloatArray, dt: float) -> FloatArray:
-    """The rate of ``x`` (N,) smoothed over LAG_SMOOTH_S: what :func:`_lag` correlates (the peak is not a slow
+    """The rate of ``x`` (N,) smoothed over LAG_SMOOTH_S: what :class:`_Lags` correlates (the peak is not a slow
     pulse's)."""
     k = max(1, round(LAG_SMOOTH_S / dt))
     out: FloatArray = np.gradient(uniform_filter1d(x, k, mode="nearest"))
@@ -260,10 +260,10 @@ class _Lags:
     def __init__(self, truth: FloatArray, dt: float) -> None:
         self.dt, self.max_lag = dt, round(LAG_MAX_S / dt)
         b = _lag_rates(truth, dt)
-        self.ok = bool(np.all(np.isfinite(b))) and len(b) >= 10
         self.n = len(b)
         self.nfft = sp_fft.next_fast_len(self.n + self.max_lag + 1, real=True)
-        self.B = np.conj(sp_fft.rfft(b, self.nfft)) if self.ok else None
+        ok = bool(np.all(np.isfinite(b))) and self.n >= 10
+        self.B = np.conj(sp_fft.rfft(b, self.nfft)) if ok else None
 
     def lag(self, est: FloatArray) -> float:
         """s, the shift of ``est`` (N,) behind the truth."""
@@ -274,11 +274,6 @@ class _Lags:
         L = min(self.max_lag, self.n - 1)
         window = np.concatenate([c[self.nfft - L :], c[: L + 1]])  # lags -L … L, ascending (scipy's order)
         return float((int(np.argmax(window)) - L) * self.dt)
-
-
-def _lag(est: FloatArray, truth: FloatArray, dt: float) -> float:
-    """s, the shift of ``est`` behind ``truth`` (N,) at the cross-correlation peak within ±LAG_MAX_S."""
-    return _Lags(truth, dt).lag(est)
 
 
 def _highpass_std(x: FloatArray, mask: BoolArray, fs: float, min_n: int) -> FloatArray:

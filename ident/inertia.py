@@ -29,7 +29,7 @@ from replay.estimate import hold
 from replay.flight import FlightAnalysis
 from replay.params import Params
 
-from .mass import FlightSignals, MassResult
+from .mass import FlightSignals, MassResult, actuator_wrench
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -71,8 +71,6 @@ def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -
 def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, FloatArray | None, str]:
     """The wrench (N, 6) about the body origin, the human torque (N, 3) about the CoM (or None), and their source;
     the same for every mass segment."""
-    from .mass import actuator_wrench
-
     measured = actuator_wrench(log, params, s)
     if measured is not None:
         w = measured

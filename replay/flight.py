@@ -266,8 +266,9 @@ class OnceCache:
 
 
 class once(Generic[T]):  # noqa: N801 - used as a decorator, like functools.cached_property
-    """A property computed once per :class:`FlightAnalysis`, by one thread: ``functools.cached_property`` with the
-    analysis's per-name lock (two threads asking at once compute it once; Python 3.12 dropped cached_property's)."""
+    """A property computed once per :class:`FlightAnalysis`, by one thread: ``functools.cached_property`` kept in the
+    analysis's :class:`OnceCache` under its name (two threads asking at once compute it once; Python 3.12 dropped
+    cached_property's lock)."""
 
     def __init__(self, fn: Callable[[Any], T]) -> None:
         self.fn, self.name = fn, fn.__name__
@@ -285,13 +286,7 @@ class once(Generic[T]):  # noqa: N801 - used as a decorator, like functools.cach
     def __get__(self, obj: FlightAnalysis | None, owner: type | None = None) -> T | once[T]:
         if obj is None:
             return self
-        d = obj.__dict__
-        if self.name not in d:
-            with obj._cache.lock(self.name):
-                if self.name not in d:
-                    d[self.name] = self.fn(obj)
-        out: T = d[self.name]
-        return out
+        return obj._cache.get(self.name, lambda: self.fn(obj))
 
 
 # -- the analysis of one flight ----------------------------------------------------------------------------------------
@@ -308,7 +303,7 @@ class FlightAnalysis:
         self.raw = log
         self.profile = params
         self.source = (log.metadata.source_file if log.metadata is not None else "") or "log"
-        self._cache = OnceCache()  # cached() results; the locks of the @once properties too
+        self._cache = OnceCache()  # the @once properties (by name) and the cached() results
 
     @classmethod
     def of(cls, log_or_flight: FlightLog | FlightAnalysis, params: Params | None = None) -> FlightAnalysis:
@@ -414,7 +409,6 @@ class FlightAnalysis:
         names of the properties above (``"replay"``, ``"applied"`` …)."""
         for k in keys:
             self._cache.values.pop(k, None)
-            self.__dict__.pop(k, None) if isinstance(k, str) else None
 
 
 def _channels(s: Stream, names: tuple[str, ...]) -> FloatArray:
