@@ -7,8 +7,9 @@ push (Eq. 7-8), the position and velocity loops tracking the admittance referenc
 
 Method, per channel (body x, y, z and yaw), in the time domain so that a few pushes are enough:
 
-* input: the human force (torque for yaw) at the handle, ``human_wrench_truth`` when logged, else the Eq. (8)
-  estimate replayed from the log; output: the body-origin displacement along that body axis (the pose's increments
+* input: the human force at the handle from the flight's own dynamics, ``m f_imu - F_p`` with the identified mass
+  (:func:`ident.mass.human_force`; truth is never read), and for yaw the Eq. (8) torque estimate replayed from the
+  log; output: the body-origin displacement along that body axis (the pose's increments
   rotated into the body by its yaw; the unwrapped yaw angle for yaw). Both on a uniform ``rate_hz`` grid (the input
   averaged over the step centred on each stamp, the pose held).
 * one zero-phase low-pass (Butterworth, order 4, ``lowpass_hz``, forward and backward) smooths the force and the
@@ -133,14 +134,15 @@ def _box_average(t_ns: NDArray[np.int64], x: FloatArray, grid_ns: NDArray[np.int
 
 
 def _inputs(flight: FlightAnalysis, grid: NDArray[np.int64]) -> tuple[FloatArray, str]:
-    """Human force (fx, fy, fz) and yaw torque about the CoM (M, 4) N, N·m body FRD on ``grid``, and their source."""
-    log = flight.log
-    if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx", "fy", "fz", "tz"):
-        h = log["human_wrench_truth"]
-        # its torque is about the CoM (Eq. 2, E_t = H_t + (p_h - p_c) x H_f): what yaw feels, and what e_t,z measures
-        return _box_average(np.asarray(h.t_ns), h.columns("fx", "fy", "fz", "tz"), grid), "human_wrench_truth"
-    cols = flight.replay.columns("human_fx", "human_fy", "human_fz", "human_tz")  # the flight's one replay
-    return _box_average(flight.t_ns, cols, grid), "estimate (Eq. 8)"
+    """Human force (fx, fy, fz) and yaw torque about the CoM (M, 4) N, N·m body FRD on ``grid``, and their source:
+    the force from the flight's own dynamics with the identified mass (:func:`ident.mass.human_force`), the yaw
+    torque from the Eq. (8) replay (``e_t,z``, what yaw feels: a yaw torque needs J, which the force does not)."""
+    from .mass import human_force
+
+    force, src = human_force(flight)
+    tz = flight.replay.columns("human_tz")  # the flight's one replay
+    return (_box_average(flight.t_ns, np.column_stack([force, tz]), grid),
+            f"force: {src}; yaw torque: estimate (Eq. 8)")
 
 
 def _outputs(log: FlightLog, grid: NDArray[np.int64]) -> FloatArray:
@@ -236,9 +238,12 @@ def identify_admittance(log: FlightLog | FlightAnalysis, params: Params | None, 
         active[: win // 2] = False  # the smoother's edges
         active[-(win // 2) :] = False
         if peak < need or active.sum() < 2 * win:
-            channels[ch] = AdmittanceChannel(
-                False, f"peak {'torque' if ch == 'yaw' else 'force'} {peak:.2f} {'N·m' if ch == 'yaw' else 'N'} "
-                f"(needs {need}): the operator did not act on this channel", des.M, des.D)
+            unit = "N·m" if ch == "yaw" else "N"
+            why = (f"peak {'torque' if ch == 'yaw' else 'force'} {peak:.2f} {unit} (needs {need}): the operator did "
+                   "not act on this channel" if peak < need else
+                   f"the operator acted on this channel for {active.sum() * dt:.2f} s only (needs "
+                   f"{2 * win * dt:.2f} s above {active_frac:g} of the {peak:.2f} {unit} peak)")
+            channels[ch] = AdmittanceChannel(False, why, des.M, des.D)
             continue
         n_eff = float(active.sum()) * dt * 2.0 * lowpass_hz
         M, M_std, D, D_std, r2, cond = _ls(a[active, j], v[active, j], fj[active], n_eff)

@@ -164,9 +164,8 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
             extra[a:b] = (seg.mass_kg - m_bar) * sig.f_imu[a:b]
     wrench[:, :3] += _q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)
     del extra
-    # the handle vector ᴮp_h - ᴮp_c per segment: the geometry's, shifted by the segment's identified CoM offset
-    base_vec = (np.asarray(flight.params.vehicle.handle, dtype=float)
-                - np.asarray(flight.params.vehicle.com, dtype=float))
+    # the handle vector ᴮp_h - ᴮp_c per segment: the nominal one, shifted by the segment's identified CoM offset
+    base_vec = np.asarray(flight.params.nominal.handle_vector, dtype=float)
     bounds = [0, *[int(np.searchsorted(t_s, e.t_s)) for e in cargo], len(t_s)]
     vectors = []
     for seg in segs:

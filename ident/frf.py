@@ -1,10 +1,11 @@
 """Empirical frequency response from the human force to the vehicle's motion, beside the model, and a pHRI fidelity
 figure (the quantitative criterion the paper names as missing, Sec. V).
 
-Input: the human force at the handle along a body axis (``human_wrench_truth`` when logged, else the Eq. 8 estimate
-replayed from the log). Outputs: the acceleration along that axis (the IMU's specific force: in level flight its
-horizontal part *is* the acceleration) and the position (the pose, rotated into the body by its yaw). The estimate is
-H1 = P_uy / P_uu (Welch, Hann windows of ``segment_s``, 50 % overlap) with the magnitude-squared coherence.
+Input: the human force at the handle along a body axis, from the flight's own dynamics with the identified mass
+(``m f_imu - F_p``, :func:`ident.mass.human_force`; truth is never read). Outputs: the acceleration along that axis
+(the IMU's specific force: in level flight its horizontal part *is* the acceleration) and the position (the pose,
+rotated into the body by its yaw). The estimate is H1 = P_uy / P_uu (Welch, Hann windows of ``segment_s``, 50 %
+overlap) with the magnitude-squared coherence.
 
 Beside it: the model A_h(s) = G_h(s) s² of Eq. (10) with the identified mass, and the nominal Ā_h(s) of Eq. (11).
 Fidelity = how far the felt response is from the nominal one where the measurement is trustworthy (coherence >=
@@ -34,14 +35,12 @@ FloatArray = NDArray[np.float64]
 
 
 def human_force(flight: FlightAnalysis, t_ns: NDArray[np.int64], axis: int) -> tuple[FloatArray, str]:
-    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source (the flight's one replay)."""
-    log = flight.log
-    name = "xyz"[axis]
-    if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx"):
-        h = log["human_wrench_truth"]
-        return hold(np.asarray(h.t_ns), h[f"f{name}"][:, None], t_ns)[:, 0], "human_wrench_truth"
-    res = flight.replay
-    return hold(flight.t_ns, res.columns(f"human_f{name}"), t_ns)[:, 0], "estimate (Eq. 8)"
+    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source: the flight's own dynamics with
+    the identified mass (:func:`ident.mass.human_force`; truth is never read)."""
+    from .mass import human_force as flight_human_force
+
+    force, src = flight_human_force(flight)
+    return hold(flight.t_ns, force[:, axis : axis + 1], t_ns)[:, 0], src
 
 
 def _h1(u: FloatArray, y: FloatArray, fs: float, nper: int,

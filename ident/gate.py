@@ -19,7 +19,10 @@ replaced by ``None`` (JSON ``null``, ``-`` in text) with a warning saying why, n
   m̄ (0.2-5 ×: the paper's payload limit is 1.5 m̄); the CoM offset of that segment too (it is a torque divided by that
   mass);
 * an inertia J_ii that is not positive or outside :data:`PLAUSIBLE` × the nominal J_ii (it is then also not
-  ``identifiable``, and ``implausible`` says why);
+  ``identifiable``, and ``implausible`` says why; its products of inertia are withheld with it). A nominal J_ii that
+  is itself no such vehicle's — outside :data:`SIZE_PLAUSIBLE` × ``m̄ r_arm²``, the inertia of the nominal mass on the
+  rotors' ring (the lab profile's 0.002 kg·m² against ~0.46) — is not a reference: J_ii is then judged against
+  ``m̄ r_arm²`` with the same :data:`SIZE_PLAUSIBLE`;
 * a handle arm ``x_h - x_c`` of the other sign than the nominal one, or outside :data:`ARM_PLAUSIBLE` × its
   magnitude (0.2-3 ×).
 """
@@ -43,6 +46,9 @@ MIN_SECONDS = 1.0
 and cargo steps of 1 s; the comparison settles for 0.5 s)."""
 PLAUSIBLE = (0.2, 5.0)
 ARM_PLAUSIBLE = (0.2, 3.0)
+SIZE_PLAUSIBLE = (0.1, 5.0)
+"""× ``m̄ r_arm²``: the inertia a vehicle of the nominal mass and the rotors' arm can have (a radius of gyration from
+~0.32 to ~2.2 arm lengths; the paper's 0.458 kg·m² is 0.66 × on its 7.635 kg and 0.3025 m arm)."""
 
 
 class FlightDataError(LogError, ValueError):
@@ -121,17 +127,28 @@ def withhold_implausible(rep: dict[str, Any], params: Params) -> list[str]:
                 warnings.append(f"mass of segment {i} by {route} is implausible "
                                 f"({_why(entry['mass_kg'], m_bar, PLAUSIBLE, 'kg')}): withheld")
                 entry["mass_kg"], entry["mass_std_kg"] = None, None
-    j_bar = [float(j) for j in params.nominal.inertia]
+    j_size = m_bar * float(params.vehicle.rotors.r_arm) ** 2  # kg m^2, the nominal mass on the rotors' ring
+    refs: list[tuple[float, tuple[float, float], str]] = []
+    for k, j in enumerate(float(j) for j in params.nominal.inertia):
+        if j > 0 and not _outside(j, j_size, SIZE_PLAUSIBLE):
+            refs.append((j, PLAUSIBLE, span))
+        else:  # the nominal itself is no such vehicle's: judged by the vehicle's size instead
+            refs.append((j_size, SIZE_PLAUSIBLE, f"{SIZE_PLAUSIBLE[0]:g}-{SIZE_PLAUSIBLE[1]:g} × m̄ r_arm² = "
+                                                 f"{j_size:.3g} kg·m², the nominal J_{'xyz'[k] * 2} {j:g} being no "
+                                                 "such vehicle's"))
     for i, inr in enumerate(rep.get("inertia_by_segment", [])):
         implausible = [False, False, False]
         for k, axis in enumerate("xyz"):
             j = inr["J_diag"][k]
-            if j is not None and (float(j) <= 0 or (j_bar[k] > 0 and _outside(j, j_bar[k], PLAUSIBLE))):
+            ref, bounds, said = refs[k]
+            if j is not None and (float(j) <= 0 or (ref > 0 and _outside(j, ref, bounds))):
                 warnings.append(f"inertia J_{axis}{axis} of segment {i} is implausible "
-                                f"({_why(j, j_bar[k], PLAUSIBLE, 'kg·m²')}; plausible: {span}): withheld")
+                                f"({_why(j, ref, bounds, 'kg·m²')}; plausible: {said}): withheld")
                 inr["J_diag"][k], inr["J_std"][k], inr["identifiable"][k] = None, None, False
                 implausible[k] = True
         inr["implausible"] = implausible
+        if any(implausible):
+            inr["J_products"] = None
     if rep.get("inertia_by_segment"):
         rep["inertia"] = rep["inertia_by_segment"][0]
     arm_bar = float(params.nominal.handle_arm)

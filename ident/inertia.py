@@ -1,35 +1,45 @@
-"""Inertia diag(J) from torque against angular acceleration (Eq. 1, rotational part), with an identifiability report.
+"""Inertia from torque against angular acceleration (Eq. 1, rotational part), with an identifiability report.
 
 ``J dW/dt + W x J W = T`` with ``T`` the torque about the CoM: the actuators' (forward allocation of the measured
-``actuators``, else of ``wrench_cmd``), moved from the body origin to the CoM (``T_o - p_c x F_p``), plus the human's
-when the log has ``human_wrench_truth`` (its torque is about the CoM). Without truth only contact-free samples are
-used. The angular acceleration is a Savitzky–Golay derivative of the gyro; the gyroscopic term uses the previous
-estimate (one refinement). Per axis: ``J_i = sum(T_i a_i) / sum(a_i^2)`` with a block-bootstrap standard error; J_xx
-and J_yy are fitted together with the CoM height when the actuators' horizontal force makes it identifiable (the
-static torques give only the CoM's x and y).
+``actuators``, else of ``wrench_cmd``), moved from the body origin to the CoM (``T_o - p_c x F_p``, Eq. 2). A person's
+torque at the handle is not known from a flight (a twist of the handle is a couple no force reveals; an estimate of
+it from the torque DOB would carry the nominal J̄ and return it), so only *contact-free* samples are fitted: those
+where neither the force nor the torque balance, judged on zero-phase (post-flight, no Q-filter lag) low-passed
+residuals, shows anything but the actuators (:func:`contact_free`). The first mask judges by the force alone (it needs
+no J, so a nominal J̄ far off — the lab's 0.002 kg·m² against ~0.46 — cannot hide every sample); then the mask and the
+fit are iterated. Truth streams are never read (they score the result, :mod:`ident.score`).
+
+The fit (:func:`_tensor_fit`) is of the whole symmetric tensor (the products of inertia an off-centre cargo brings)
+and the CoM height (which the static torques cannot give, only its x and y) when resolved, by least squares over the
+three axes' equations with block-bootstrap standard errors; the angular acceleration is a Savitzky–Golay derivative
+of the gyro (:func:`ident.mass.angular_acceleration`); the gyroscopic term uses the previous estimate. ``J_diag``
+is the tensor's diagonal, ``J_products`` its (J_xy, J_xz, J_yz).
 
 An axis is *identifiable* only when its angular acceleration stands clearly above the derivative's noise
-(``excitation_snr >= 5``), the three regressors are not nearly collinear (condition number of their Gram matrix
-``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a short segment is not enough, whatever its
-SNR); otherwise its value is reported as ``None``, never as a number.
+(``excitation_snr >= 5``), the regressors are not nearly collinear (condition number of the normalised normal
+equations ``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a short segment is not enough, whatever
+its SNR); otherwise its value is reported as ``None``, never as a number.
+
+Measured (truth removed, nominal profile, ident-excitation's excitation; error against the simulated plant's own
+tensor, :mod:`replay.plant`): the sample flight -1.6 / -3.9 / +1.3 % and with its cargo -0.6 / -1.8 / +0.2 %; plants
+30 % heavier or 25 % lighter with J ±25-35 % off the nominal at 1000 / 500 / 200 Hz within 1.6 % (one cargo segment:
+J_xx +7 %); the lab profile's flight (200 Hz, J̄ = 0.002) within 0.6 % before the cargo, but +16 % on J_xx, J_yy
+with it (its CoM height fitted at -3.3 cm against -7.1; tests/ident/test_recovery.py keeps it as a known failure).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import savgol_filter
 
 from palletrone_logs import FlightLog
-from replay.estimate import hold
 from replay.flight import FlightAnalysis
 from replay.params import Params
 
-from .mass import FlightSignals, MassResult, actuator_wrench
+from .mass import ALPHA_WINDOW_S, FlightSignals, MassResult, Segment, actuator_wrench, angular_acceleration
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -51,88 +61,225 @@ class InertiaResult:
     segment: tuple[float, float]  # s, the mass segment used
     com_z_m: float | None = None  # m body FRD, the CoM height fitted with J_xx, J_yy (None: not identifiable)
     fit_s: float = 0.0  # s of samples fitted (identifiable needs >= MIN_FIT_S)
+    J_products: list[float] | None = None  # kg m^2 (J_xy, J_xz, J_yz), None unless every axis is identifiable
 
     def to_json(self) -> dict[str, Any]:
         return {"J_diag": self.J_diag, "J_std": self.J_std, "identifiable": self.identifiable,
                 "excitation_snr": self.excitation_snr, "condition_number": self.condition_number,
                 "torque_source": self.torque_source, "segment_s": list(self.segment), "com_z_m": self.com_z_m,
-                "fit_s": self.fit_s}
+                "fit_s": self.fit_s, "J_products": self.J_products}
+
+
+CONTACT_FORCE_N = 1.5
+"""N: a force residual ``m f - F_p`` (low-passed, its segment median removed) above this on any axis is contact."""
+CONTACT_TORQUE_NM = 0.3
+"""N·m: a torque residual ``J a + W x J W - T`` (low-passed, its segment median removed) above this is contact."""
+CONTACT_TORQUE_REL = 0.3
+"""The torque residual may also reach this fraction of the inertial torque ``Ĵ a`` before it counts as contact."""
+CONTACT_LOWPASS_HZ = 5.0
+"""Hz: the zero-phase low-pass of both residuals (order 2, forward and backward)."""
+CONTACT_GUARD_S = 0.05
+"""s: samples this close to a contact are not contact-free either."""
+START_FROM_FORCE = True
+MASK_ITERATIONS = 5
+"""The contact mask and the fit are iterated this often at most (stopping when the mask no longer changes): from a
+nominal J̄ 10x too small or 1.5x too large, ident-excitation's J converges within 5 (measured)."""
 
 
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
-    """Torque about the CoM (N, 3) N·m body FRD: the actuators' (measured when logged), plus the human's if logged."""
-    w, human, src = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
-    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p
-    if human is not None:
-        t = t + human
+    """Torque about the CoM (N, 3) N·m body FRD of the actuators (measured when logged, else the applied command)."""
+    w, src = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
+    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p (Eq. 2)
     return t, src
 
 
-def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, FloatArray | None, str]:
-    """The wrench (N, 6) about the body origin, the human torque (N, 3) about the CoM (or None), and their source;
-    the same for every mass segment."""
+def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, str]:
+    """The actuators' wrench (N, 6) N, N·m about the body origin and its source; the same for every mass segment."""
     measured = actuator_wrench(log, params, s)
     if measured is not None:
-        w = measured
-        src = "actuators"
-    else:
-        w = s.applied
-        src = s.wrench_source
-    human = None
-    if "human_wrench_truth" in log and log["human_wrench_truth"].has("tx"):
-        h = log["human_wrench_truth"]
-        human = hold(np.asarray(h.t_ns), h.columns("tx", "ty", "tz"), s.t_ns)
-        src += " + human_wrench_truth"
-    return w, human, src
+        return measured, "actuators, contact-free samples"
+    return s.applied, f"{s.wrench_source}, contact-free samples"
+
+
+def contact_free(s: FlightSignals, rows: slice, mass_kg: float, force: FloatArray, torque: FloatArray,
+                 alpha: FloatArray, J: FloatArray | None) -> NDArray[np.bool_]:
+    """Which samples of ``rows`` (a mass segment) have nothing but the actuators acting on the vehicle.
+
+    ``force``, ``torque``: (N, 3) N, N·m body FRD, the actuators' force and torque about the CoM; ``alpha``: (N, 3)
+    rad/s² body FRD; ``J``: (3,) or (3, 3) kg·m², the current inertia estimate (``None``: judge by the force alone,
+    which needs no J). Contact is where the force residual
+    ``m f - F_p`` (Eq. 1) or the torque residual ``J a + W x J W - T`` (Eq. 1, rotational) stands out of its segment
+    median by more than :data:`CONTACT_FORCE_N` / :data:`CONTACT_TORQUE_NM`, both low-passed zero-phase (a
+    post-flight tool can look ahead: no Q-filter lag marks the recovery after a release as contact), dilated by
+    :data:`CONTACT_GUARD_S`."""
+    from scipy.signal import butter, sosfiltfilt
+
+    f, w = s.f_imu[rows], s.gyro[rows]
+    n = len(f)
+    if n < 16:
+        return np.zeros(n, dtype=bool)
+    sos = butter(2, min(CONTACT_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
+    h = sosfiltfilt(sos, mass_kg * f - force[rows], axis=0)  # Eq. (1)-(2): m f = F_p + H
+    busy = (np.abs(h - np.median(h, axis=0)) > CONTACT_FORCE_N).any(axis=1)
+    if J is not None:
+        Jm = np.diag(J) if J.ndim == 1 else J
+        inertial = sosfiltfilt(sos, alpha[rows] @ Jm.T, axis=0)
+        r = inertial + sosfiltfilt(sos, np.cross(w, w @ Jm.T) - torque[rows], axis=0)  # J a + W x J W = T + H_t
+        # a wrong J leaves (J - Ĵ) a in the residual: tolerated up to CONTACT_TORQUE_REL of the inertial torque, so
+        # the samples that carry the excitation are not thrown out for the estimate's own error (biasing it to Ĵ)
+        lim = CONTACT_TORQUE_NM + CONTACT_TORQUE_REL * np.abs(inertial)
+        busy |= (np.abs(r - np.median(r, axis=0)) > lim).any(axis=1)
+    out: NDArray[np.bool_] = ~_dilate(busy, round(CONTACT_GUARD_S / s.dt))
+    return out
+
+
+def _dilate(mask: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
+    if n <= 0 or not mask.any():
+        return mask
+    c = np.concatenate([[0], np.cumsum(mask, dtype=np.int64)])
+    i = np.arange(len(mask))
+    out: NDArray[np.bool_] = (c[np.minimum(i + n + 1, len(mask))] - c[np.maximum(i - n, 0)]) > 0
+    return out
 
 
 def identify_inertia(log: FlightLog, params: Params, s: FlightSignals, mass: MassResult,
-                     segment: int = 0, window_s: float = 0.051) -> InertiaResult:
-    """diag(J) of mass segment ``segment`` (see the module docstring)."""
-    seg = mass.segments[segment]
+                     segment: int = 0, window_s: float = ALPHA_WINDOW_S) -> InertiaResult:
+    """The inertia of mass segment ``segment`` (see the module docstring)."""
+    return segment_inertia(log, params, s, mass.segments[segment], window_s)
+
+
+def segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segment,
+                    window_s: float = ALPHA_WINDOW_S) -> InertiaResult:
+    """The inertia of one mass segment ``seg``, once per segment of these signals (the handle arm's torque balance,
+    :func:`ident.mass.handle_arm`, and the report share it)."""
+    key = ("segment_inertia", id(log), id(params), seg.t_start_s, seg.t_end_s, seg.mass_kg,
+           tuple(seg.com_offset_m), window_s)
+    return s.cached(key, lambda: _segment_inertia(log, params, s, seg, window_s))
+
+
+def inertia_matrix(res: InertiaResult, params: Params) -> FloatArray:
+    """(3, 3) kg·m²: the identified tensor where identified, the nominal J̄ on the axes that are not (products 0)."""
+    diag = [j if j is not None else float(n) for j, n in zip(res.J_diag, params.nominal.inertia, strict=True)]
+    return _matrix(np.array([*diag, *(res.J_products or (0.0, 0.0, 0.0))]))
+
+
+def _segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segment,
+                     window_s: float) -> InertiaResult:
     a = int(np.searchsorted(s.t_s, seg.t_start_s))
     b = int(np.searchsorted(s.t_s, seg.t_end_s, side="right"))
     com = np.array([*seg.com_offset_m, 0.0]) if all(np.isfinite(seg.com_offset_m)) else np.zeros(3)
     torque, src = _torque(log, params, s, com)
-    win = max(5, round(window_s / s.dt) | 1)
-    alpha, noise = s.cached(("inertia_alpha", win), lambda: _angular_acceleration(s, win))
-    idx = np.arange(a, b)
-    if "human_wrench_truth" not in log:  # unknown human torque: contact-free samples only
-        from .mass import quiet_mask
-
-        idx = idx[quiet_mask(s, params.nominal.handle_arm, 1.5, 0.5)[idx]]
-    idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
-    # a run of consecutive samples (the usual case: a segment with truth) is taken as views, not copies (~56 MB on
-    # a 10-minute 1 kHz segment)
-    rows: slice | IntArray = (slice(int(idx[0]), int(idx[-1]) + 1)
-                              if len(idx) and int(idx[-1]) - int(idx[0]) + 1 == len(idx) else idx)
-    A = alpha[rows]
-    T = torque[rows]
-    F = _force_sources(log, params, s)[rows]  # actuators' force, body FRD: what a CoM height turns into roll/pitch
-    J0 = np.asarray(params.nominal.inertia, dtype=float)
-    block = round(0.5 / s.dt)
+    force = _force_sources(log, params, s)  # actuators' force, body FRD: what a CoM height turns into roll/pitch
+    alpha, noise, win = angular_acceleration(s, window_s)
+    J0 = np.diag(np.asarray(params.nominal.inertia, dtype=float))  # (3, 3) kg m^2, the estimate so far
+    theta = np.full(7, np.nan)
+    std = np.full(7, np.nan)
+    cond = float("inf")
     com_z: float | None = None
-    for _ in range(2):  # gyroscopic term W x J W with the current estimate
-        w = s.gyro[rows]
-        T_eff = T - np.cross(w, w * J0)
-        J_est = np.array([float(A[:, i] @ T_eff[:, i] / max(float(A[:, i] @ A[:, i]), 1e-30)) for i in range(3)])
-        std = _bootstrap_std(A, T_eff, block)
-        joint = _with_com_height(A, T_eff, F, block)
-        if joint is not None:  # the CoM height is identifiable: J_xx, J_yy fitted with it
-            (J_est[0], J_est[1], com_z), std_xy = joint
-            std[:2] = std_xy
-        J0 = np.where(np.isfinite(J_est) & (J_est > 0), J_est, J0)
+    idx = np.arange(0)
+    A = np.zeros((0, 3))
+    mass_kg = seg.mass_kg if np.isfinite(seg.mass_kg) else params.nominal.mass
+    seg_rows = np.arange(a, b)
+    previous: NDArray[np.bool_] | None = None
+    start = START_FROM_FORCE
+    for _ in range(MASK_ITERATIONS):  # the contact mask needs J, the fit needs the mask: iterated
+        mask = contact_free(s, slice(a, b), mass_kg, force, torque, alpha, None if start else J0)
+        start = False
+        if previous is not None and np.array_equal(mask, previous):
+            break
+        previous = mask
+        idx = seg_rows[mask]
+        idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
+        # a run of consecutive samples is taken as views, not copies (~56 MB on a 10-minute 1 kHz segment)
+        rows: slice | IntArray = (slice(int(idx[0]), int(idx[-1]) + 1)
+                                  if len(idx) and int(idx[-1]) - int(idx[0]) + 1 == len(idx) else idx)
+        A = alpha[rows]
+        if len(idx) < 16:
+            theta, std, cond = np.full(7, np.nan), np.full(7, np.nan), float("inf")
+            break
+        # bootstrap blocks of 0.5 s, shorter when the contact-free samples are few (at least 8 blocks)
+        block = max(1, min(round(0.5 / s.dt), len(idx) // 8))
+        for _ in range(2):  # gyroscopic term W x J W with the current estimate
+            theta, std, cond = _tensor_fit(A, torque[rows], force[rows], s.gyro[rows], J0, block)
+            com_z = float(theta[6]) if np.isfinite(theta[6]) else None
+            J_new = _matrix(theta)
+            if np.isfinite(J_new).all() and (np.diag(J_new) > 0).all():
+                J0 = J_new
+    J_est, J_std = theta[:3], std[:3]
     snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
     G = A.T @ A if len(idx) else np.eye(3)
     cond = float(np.linalg.cond(G / np.maximum(np.diag(G), 1e-30)[:, None])) if len(idx) else float("inf")
     enough = len(idx) * s.dt >= MIN_FIT_S
+    if not (enough and cond <= COND_MAX):
+        com_z = None  # a CoM height from too few samples is not a figure (the event timeline would use it)
     ident = [bool(enough and snr[i] >= SNR_MIN and cond <= COND_MAX and np.isfinite(J_est[i]) and J_est[i] > 0)
              for i in range(3)]
+    products = ([float(x) for x in theta[3:6]] if all(ident) and np.isfinite(theta[3:6]).all() else None)
     return InertiaResult(
         [float(J_est[i]) if ident[i] else None for i in range(3)],
-        [float(std[i]) if ident[i] else None for i in range(3)],
+        [float(J_std[i]) if ident[i] else None for i in range(3)],
         ident, [float(x) for x in snr], cond, src, (seg.t_start_s, seg.t_end_s), com_z, float(len(idx) * s.dt),
+        products,
     )
+
+
+def _matrix(theta: FloatArray) -> FloatArray:
+    """The symmetric inertia matrix (3, 3) kg·m² of ``theta`` = (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz, ...)."""
+    xx, yy, zz, xy, xz, yz = theta[:6]
+    return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+
+
+def _tensor_fit(A: FloatArray, T: FloatArray, F: FloatArray, W: FloatArray, J: FloatArray, block: int,
+                draws: int = 200) -> tuple[FloatArray, FloatArray, float]:
+    """The inertia tensor and the CoM height from contact-free samples: ``theta`` (7,) = (J_xx, J_yy, J_zz, J_xy,
+    J_xz, J_yz kg·m², c_z m; c_z NaN when not resolved), its block-bootstrap standard errors (7,) and the condition
+    number of the normalised normal equations.
+
+    Eq. (1), rotational, with the torque about the CoM of Eq. (2) whose CoM x, y are known (static torques) and height
+    c_z is not: ``J a + W x J W = T + c_z (F_y, -F_x, 0)``. ``A``: (N, 3) rad/s², ``T``: (N, 3) N·m about the
+    assumed CoM, ``F``: (N, 3) N the actuators' force, ``W``: (N, 3) rad/s, all body FRD; ``J``: (3, 3) kg·m², the
+    estimate the gyroscopic term uses. An off-centre cargo gives the tensor products of inertia (J_xz ~0.05 kg·m² on
+    ident-excitation) that a diagonal fit reads into its diagonal (-8 % on J_zz, measured); a cargo on the top
+    surface raises the CoM by several cm, biasing J_xx, J_yy by ~10 % when ignored. c_z is kept only when resolved
+    to better than 5 cm; else the fit is made without it (it then stays 0)."""
+    y = T - np.cross(W, W @ J.T)
+    ax, ay, az = A[:, 0], A[:, 1], A[:, 2]
+    zero = np.zeros_like(ax)
+    rows = (np.column_stack([ax, zero, zero, ay, az, zero, -F[:, 1]]),  # roll:  Jxx ax + Jxy ay + Jxz az - c_z F_y
+            np.column_stack([zero, ay, zero, ax, zero, az, F[:, 0]]),  # pitch: Jyy ay + Jxy ax + Jyz az + c_z F_x
+            np.column_stack([zero, zero, az, zero, ax, ay, zero]))  # yaw:   Jzz az + Jxz ax + Jyz ay
+    n = len(A)
+    nb = n // block
+    G, r = np.zeros((7, 7)), np.zeros(7)
+    Gb, rb = np.zeros((nb, 7, 7)), np.zeros((nb, 7))
+    for k, X in enumerate(rows):  # the normal equations, whole and per block, without stacking the three axes
+        G += X.T @ X
+        r += X.T @ y[:, k]
+        Xb = X[: nb * block].reshape(nb, block, 7)
+        Gb += np.einsum("bki,bkj->bij", Xb, Xb)
+        rb += np.einsum("bki,bk->bi", Xb, y[: nb * block, k].reshape(nb, block))
+    picks = np.random.default_rng(0).integers(0, nb, (draws, nb))  # deterministic report
+
+    def solve(cols: list[int]) -> tuple[FloatArray, FloatArray, float]:
+        g = G[np.ix_(cols, cols)]
+        scale = np.sqrt(np.maximum(np.diag(g), 1e-30))
+        c = float(np.linalg.cond(g / np.outer(scale, scale)))
+        theta = np.full(7, np.nan)
+        std = np.full(7, np.nan)
+        if not np.isfinite(c) or c > 1e12:
+            return theta, std, c
+        theta[cols] = np.linalg.solve(g, r[cols])
+        gs = Gb[:, cols][:, :, cols][picks].sum(axis=1)
+        rs = rb[:, cols][picks].sum(axis=1)
+        with np.errstate(all="ignore"):
+            est = np.linalg.solve(gs + 1e-12 * np.eye(len(cols)), rs[..., None])[..., 0]
+        std[cols] = np.std(est, axis=0)
+        return theta, std, c
+
+    theta, std, c = solve(list(range(7)))
+    if not (np.isfinite(theta[6]) and std[6] < 0.05):  # c_z not resolved: the tensor alone
+        theta, std, c = solve(list(range(6)))
+    return theta, std, c
 
 
 def flight_inertia(flight: FlightAnalysis, segment: int) -> InertiaResult:
@@ -146,83 +293,6 @@ def flight_inertia(flight: FlightAnalysis, segment: int) -> InertiaResult:
 
 def _force_sources(log: FlightLog, params: Params, s: FlightSignals) -> FloatArray:
     """The actuators' force (N, 3) N body FRD on the IMU stamps (of the same wrench as :func:`_torque`)."""
-    w, _, _ = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
+    w, _ = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
     out: FloatArray = w[:, :3]
-    return out
-
-
-def _with_com_height(A: FloatArray, T: FloatArray, F: FloatArray, block: int,
-                     draws: int = 200) -> tuple[tuple[float, float, float], FloatArray] | None:
-    """J_xx, J_yy and the CoM height c_z fitted together, or None when c_z is not identifiable.
-
-    The torque about the CoM is ``T_o - p_c x F_p``, Eq. (2); with the CoM's x, y known (static torques) and its
-    height c_z not, the roll and pitch torques miss ``+c_z F_y`` and ``-c_z F_x``:
-    ``J_xx a_x = T_x + c_z F_y``, ``J_yy a_y = T_y - c_z F_x`` (Eq. 1). Cargo on the top surface raises the CoM by
-    several cm; ignoring it biased J_xx, J_yy by ~10 %. ``A``, ``T``: (N, 3) rad/s², N·m body FRD (T about the
-    assumed CoM, gyroscopic term removed); ``F``: (N, 3) N body FRD. Standard errors by block bootstrap."""
-    n = len(A)
-    if n < 4 * block or block < 1:
-        return None
-    # the stacked rows X = [[a_x, 0, -F_y], [0, a_y, F_x]], y = [T_x, T_y] enter only through their products: the
-    # normal equations are built from the products' sums (whole flight) and block sums (bootstrap), without
-    # stacking copies of the segment (~150 MB less on a 10-minute 1 kHz segment)
-    nb = n // block
-    ax, ay, fx, fy, tx, ty = A[:, 0], A[:, 1], F[:, 0], F[:, 1], T[:, 0], T[:, 1]
-    products: dict[str, Callable[[], FloatArray]] = {  # (G or r entry) -> the per-row product
-        "g00": lambda: ax * ax, "g11": lambda: ay * ay, "g22": lambda: fy * fy + fx * fx,
-        "g02": lambda: -(ax * fy), "g12": lambda: ay * fx,
-        "r0": lambda: ax * tx, "r1": lambda: ay * ty, "r2": lambda: fx * ty - fy * tx,
-    }
-    tot: dict[str, float] = {}
-    blk: dict[str, FloatArray] = {}
-    for key, fn in products.items():
-        p = fn()
-        tot[key] = float(p.sum())
-        blk[key] = p[: nb * block].reshape(nb, block).sum(axis=1)
-        del p
-
-    def normal(v: Any, zero: Any) -> tuple[Any, Any]:
-        G_ = np.array([[v["g00"], zero, v["g02"]], [zero, v["g11"], v["g12"]], [v["g02"], v["g12"], v["g22"]]])
-        return G_, np.array([v["r0"], v["r1"], v["r2"]])
-
-    G, rhs = normal(tot, 0.0)
-    scale = np.sqrt(np.maximum(np.diag(G), 1e-30))
-    if not np.linalg.cond(G / np.outer(scale, scale)) <= COND_MAX:
-        return None
-    theta = np.linalg.solve(G, rhs)
-    # block bootstrap of the normal equations (both axes' rows of a block travel together)
-    Gb, rb = normal(blk, np.zeros(nb))  # (3, 3, nb), (3, nb)
-    Gb, rb = np.moveaxis(Gb, -1, 0), np.moveaxis(rb, -1, 0)
-    picks = np.random.default_rng(0).integers(0, nb, (draws, nb))  # deterministic report
-    est = np.linalg.solve(Gb[picks].sum(axis=1), rb[picks].sum(axis=1)[..., None])[..., 0]
-    std: FloatArray = np.std(est, axis=0)[:2]
-    # c_z must be resolved well enough to be worth it: else the plain per-axis fit
-    if not (np.isfinite(theta).all() and np.std(est[:, 2]) < 0.05):
-        return None
-    return (float(theta[0]), float(theta[1]), float(theta[2])), std
-
-
-def _angular_acceleration(s: FlightSignals, win: int) -> tuple[FloatArray, FloatArray]:
-    """Angular acceleration (N, 3) rad/s² body FRD, a Savitzky–Golay derivative of the gyro over ``win`` samples,
-    and its noise floor per axis (3,) rad/s²; the same for every mass segment."""
-    alpha = savgol_filter(s.gyro, win, 3, deriv=1, delta=s.dt, axis=0)  # angular acceleration, rad/s^2
-    # the derivative's noise floor: high-pass residual of the gyro through the same derivative
-    resid = s.gyro - savgol_filter(s.gyro, win, 3, axis=0)
-    noise = np.std(savgol_filter(resid, win, 3, deriv=1, delta=s.dt, axis=0), axis=0) + 1e-12
-    return alpha, noise
-
-
-def _bootstrap_std(A: FloatArray, T: FloatArray, block: int, draws: int = 200) -> FloatArray:
-    n = len(A)
-    if n < 4 * block or block < 1:
-        return np.full(3, np.nan)
-    rng = np.random.default_rng(0)  # deterministic report
-    nb = n // block
-    Ab = A[: nb * block].reshape(nb, block, 3)
-    Tb = T[: nb * block].reshape(nb, block, 3)
-    num = np.einsum("bki,bki->bi", Ab, Tb)
-    den = np.einsum("bki,bki->bi", Ab, Ab)
-    picks = rng.integers(0, nb, (draws, nb))
-    est = num[picks].sum(axis=1) / np.maximum(den[picks].sum(axis=1), 1e-30)
-    out: FloatArray = np.std(est, axis=0)
     return out

@@ -106,6 +106,29 @@ def actuator_wrench(log: FlightLog, params: Params, s: FlightSignals) -> FloatAr
     return s.cached(("actuator_wrench", id(log), id(params)), compute)
 
 
+def human_force(flight: FlightAnalysis) -> tuple[FloatArray, str]:
+    """The human force (N, 3) N body FRD on the IMU stamps, from the flight's own signals: what the dynamics do not
+    explain with each mass segment's identified mass, ``H = m f_imu - F_p`` (Eq. 1-2; ``F_p`` from the measured
+    ``actuators`` when logged, else the applied command, whose motor lag then shows in H), and its source; once per
+    flight. Post-flight and without a Q filter: no DOB lag, and cargo's inertia is not read as a push (the causal
+    Eq. 7 estimate with m̄ would). Truth is never read."""
+    def compute() -> tuple[FloatArray, str]:
+        s = flight_signals(flight)
+        mass = flight_mass(flight)
+        measured = actuator_wrench(flight.log, flight.params, s)
+        force = s.applied[:, :3] if measured is None else measured[:, :3]
+        edges = [0, *[int(np.searchsorted(s.t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(s.t_s)]
+        out = np.empty_like(s.f_imu)
+        for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+            m = seg.mass_kg if np.isfinite(seg.mass_kg) else flight.params.nominal.mass
+            out[a:b] = m * s.f_imu[a:b] - force[a:b]  # Eq. (1)-(2): m f = F_p + H
+        out.flags.writeable = False  # shared
+        src = "actuators" if measured is not None else s.wrench_source
+        return out, f"m f_imu - F_p (identified mass per segment, F_p from {src})"
+
+    return flight.cached("ident.human_force", compute)
+
+
 def flight_mass(flight: FlightAnalysis) -> MassResult:
     """:func:`identify_mass` of the flight with the default thresholds, once per flight (identification, the
     comparison's cargo segments and the review share it)."""
@@ -212,7 +235,7 @@ class MassResult:
     per_sample_bins: FloatArray  # (M,) kg, 50 ms means of the per-sample mass
     bin_t_s: FloatArray
     warnings: list[str]
-    handle_arm_dob_m: float | None = None  # from the flight's own signals (= handle_arm_m without truth)
+    handle_arm_dob_m: float | None = None  # the same figure as handle_arm_m (kept: the key users read before)
     reverted: list[RevertedStep] = field(default_factory=list)  # mass steps that came back: disturbances
     revert_s: float = REVERT_S
 
@@ -467,47 +490,77 @@ def _split_in(y: FloatArray, lo: int, hi: int) -> int:
     return lo + int(k[int(np.argmin(cost))])
 
 
+ALPHA_WINDOW_S = 0.051
+"""s: the Savitzky–Golay window of the gyro's derivative (the angular acceleration)."""
+
+
+def angular_acceleration(s: FlightSignals, window_s: float = ALPHA_WINDOW_S) -> tuple[FloatArray, FloatArray, int]:
+    """Angular acceleration (N, 3) rad/s² body FRD, a Savitzky–Golay derivative of the gyro (cubic, ``window_s``),
+    its noise floor per axis (3,) rad/s² (the high-pass residual of the gyro through the same derivative) and the
+    window in samples; once per flight (the handle arm and the inertia share it)."""
+    from scipy.signal import savgol_filter
+
+    win = max(5, round(window_s / s.dt) | 1)
+
+    def compute() -> tuple[FloatArray, FloatArray, int]:
+        alpha = savgol_filter(s.gyro, win, 3, deriv=1, delta=s.dt, axis=0)  # dW/dt, rad/s^2
+        resid = s.gyro - savgol_filter(s.gyro, win, 3, axis=0)
+        noise = np.std(savgol_filter(resid, win, 3, deriv=1, delta=s.dt, axis=0), axis=0) + 1e-12
+        alpha.flags.writeable = False  # shared
+        return alpha, noise, win
+
+    return s.cached(("angular_acceleration", win), compute)
+
+
+ARM_PUSH_N = 3.0
+"""N: the human's vertical force (low-passed, median removed) above which a sample is a vertical push."""
+ARM_LOWPASS_HZ = 2.0
+
+
 def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
                params: Params) -> tuple[float | None, str, float | None]:
-    """``x_h - x_c``: ``(arm, source, arm from the DOB signals)``.
+    """``x_h - x_c``: ``(arm, source, arm)`` (the third kept for the ``handle_arm_dob_m`` key).
 
-    Eq. (2)-(3): a push at the handle pitches the vehicle by ``(z_h - z_c) f_x - (x_h - x_c) f_z`` (body FRD, about
-    the CoM). From the flight's own signals: per mass segment, the human force is what the vertical and forward
-    dynamics do not explain with the segment's identified mass, ``H = m f_imu - F_p`` (Eq. 1-2; the force DOB's
-    ``e_f`` would scale it by m̄/m and add (m̄/m - 1) F_p when cargo is on board; ``F_p`` from the measured
-    ``actuators`` when logged, else the applied command, whose motor lag then shows in H), and ``e_t,y`` is fitted
-    on its z
-    and x parts over the samples with a vertical push (> 3 N), the force through the torque DOB's Q_r^p as the torque
-    went, both low-passed at 2 Hz with their medians removed.
-    When the log has ``human_wrench_truth``, its pitch torque fitted on its own forces gives the arm exactly, and
-    that is the one reported (the DOB route beside it)."""
-    from scipy.signal import butter, lfilter, sosfiltfilt
+    Eq. (2): a push at the handle pitches the vehicle by ``(z_h - z_c) H_x - (x_h - x_c) H_z`` (body FRD, about the
+    CoM). From the flight's own signals, per mass segment: the human force is what the translational dynamics do not
+    explain with the segment's identified mass, ``H = m f_imu - F_p`` (Eq. 1-2), and the human's pitch torque what
+    the rotational dynamics do not, ``(J a + W x J W)_y - T_y`` (Eq. 1, about the segment's CoM; J the segment's
+    identified tensor where identifiable, :func:`ident.inertia.segment_inertia`, else J̄), ``F_p`` and ``T`` from the
+    measured ``actuators`` when logged (else the applied command; both sides then carry the same motor lag).
+    Post-flight, so no Q filter: both are low-passed zero-phase at :data:`ARM_LOWPASS_HZ` with their medians removed,
+    and the torque is fitted on ``H_z`` and ``H_x`` over the vertical pushes (> :data:`ARM_PUSH_N`; at least 0.5 s of
+    them). Measured against the truth's own fit (:func:`ident.score.truth_handle_arm`): 0.552 / 0.550 m (exp1-4dof),
+    0.523 / 0.550 (exp3-cargo, whose J is not identifiable: J̄ used), 0.556 / 0.536 (ident-excitation); plants with
+    the arm 30 % longer or shorter than the nominal, at 1000 / 500 / 200 Hz, within 3.2 %. The e_t,y route it
+    replaces gave 0.559, 0.524, 0.578 on the sample flights (its torque is the command's, the force the actuators').
+    Without a vertical push the arm is not identifiable (``None``), never the profile's echoed; truth is never read
+    (:mod:`ident.score` fits the truth's arm to score this one)."""
+    from scipy.signal import butter, sosfiltfilt
 
-    from replay.blocks.lti import discretize, lowpass_tf
-
-    sos = butter(2, 2.0, fs=1.0 / s.dt, output="sos")
-    qp = params.dob.rotational.pitch  # e_t,y is Q_r^p of the torque (Fig. 3b): the force goes through the same Q
-    qb, qa = discretize([lowpass_tf(qp.cutoff, qp.order, qp.damping)[0]], lowpass_tf(qp.cutoff, qp.order,
-                                                                                        qp.damping)[1],
-                        s.dt, params.loop.discretization)
+    sos = butter(2, min(ARM_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
     measured = actuator_wrench(log, params, s)  # measured: no actuator lag in H
-    force = s.applied[:, :3] if measured is None else measured[:, :3]
+    wrench = s.applied if measured is None else measured
+    from .inertia import inertia_matrix, segment_inertia
+
+    alpha, _, _ = angular_acceleration(s)
     X_all, y_all = [], []
     for seg in segments:
         a = int(np.searchsorted(s.t_s, seg.t_start_s))
         b = int(np.searchsorted(s.t_s, seg.t_end_s, side="right"))
         if b - a < 50 or not np.isfinite(seg.mass_kg):
             continue
-        h = seg.mass_kg * s.f_imu[a:b] - force[a:b]  # Eq. (1)-(2): m f = F_p + H
-        h = lfilter(qb[0], qa, h - h[0], axis=0) + h[0]  # Q_r^p, as the torque DOB sees it
-        h = sosfiltfilt(sos, h, axis=0)
-        et = sosfiltfilt(sos, s.e_t[a:b, 1])
+        h = sosfiltfilt(sos, seg.mass_kg * s.f_imu[a:b] - wrench[a:b, :3], axis=0)  # Eq. (1)-(2): m f = F_p + H
+        com = np.array([*(c if np.isfinite(c) else 0.0 for c in seg.com_offset_m), 0.0])
+        torque = wrench[a:b, 3:] - np.cross(com, wrench[a:b, :3])  # about the CoM: T_o - p_c x F_p (Eq. 2)
+        w = s.gyro[a:b]
+        J = inertia_matrix(segment_inertia(log, params, s, seg), params)  # identified where it is, else J̄
+        r = sosfiltfilt(sos, (alpha[a:b] @ J.T + np.cross(w, w @ J.T) - torque)[:, 1])  # Eq. (1): the human's t_y
         X_all.append(h[:, [2, 0]] - np.median(h[:, [2, 0]], axis=0))
-        y_all.append(et - np.median(et))
+        y_all.append(r - np.median(r))
     arm_dob: float | None = None
     if X_all:
         X, y = np.concatenate(X_all), np.concatenate(y_all)
-        push = np.abs(X[:, 0]) > 3.0  # a vertical push of more than 3 N
+        push = np.abs(X[:, 0]) > ARM_PUSH_N
         if push.sum() * s.dt >= 0.5:
             G = X[push].T @ X[push]
             scale = np.sqrt(np.maximum(np.diag(G), 1e-30))
@@ -515,16 +568,8 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
                 arm_dob = -float(np.linalg.solve(G, X[push].T @ y[push])[0])
             else:  # no forward force to tell apart
                 arm_dob = -float(X[push, 0] @ y[push] / (X[push, 0] @ X[push, 0]))
-    if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx", "fz", "ty"):
-        hw = log["human_wrench_truth"]
-        f, ty = hw.columns("fz", "fx"), hw["ty"]
-        push = np.abs(f[:, 0]) > 3.0
-        if push.sum() >= 10:
-            coef, *_ = np.linalg.lstsq(f[push], ty[push], rcond=None)
-            return -float(coef[0]), "human_wrench_truth (its pitch torque against its vertical and forward force)", \
-                arm_dob
-        return (float(params.vehicle.handle[0] - params.vehicle.com[0]), "truth (no vertical pushes to fit)",
-                arm_dob)
     if arm_dob is None:
         return None, "not identifiable: no vertical pushes", None
-    return arm_dob, "fit of e_t,y against the vertical and forward human force", arm_dob
+    src = "actuators" if measured is not None else s.wrench_source
+    return arm_dob, f"pitch torque residual against the human's vertical and forward force (F_p, T from {src})", \
+        arm_dob

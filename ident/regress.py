@@ -9,7 +9,9 @@ directories) the estimators are replayed (:func:`replay.estimate.estimate`), the
 reports a flat set of *figures* is taken (:func:`flight_figures`): mass, CoM, inertia and the times of every mass
 segment (a cargo event starts a segment), handle arm, FRF fidelity, the rendered admittance M / D per channel, every
 estimator's RMSE / lag / bias / noise, the disturbances found, and how closely the replay reproduces the log's own
-``onboard_estimate`` (the replay-vs-flight check). Each figure is compared with the flight's baseline
+``onboard_estimate`` (the replay-vs-flight check). The identification reads no truth; where the log has truth, its
+errors against it are scored as separate figures (``accuracy.*``: mass per segment, handle arm;
+:mod:`ident.score`) beside the comparison's RMSEs. Each figure is compared with the flight's baseline
 ``DIR/<file name>.json``, which stores, per figure, the value, its unit and a tolerance: the figure holds when
 ``|now - baseline| <= abs + rel * |baseline|`` (defaults per unit: :data:`TOLERANCES`; edit them in the JSON, an
 ``--update`` keeps edited tolerances). A figure that disappears, or that was a number and is now not identifiable
@@ -70,8 +72,9 @@ TOLERANCES: dict[str, tuple[float, float]] = {
     "deg": (1e-3, 5e-2),
     "Hz": (1e-3, 1e-3),
     "1": (1e-3, 1e-4),
-    # replay vs on-board, max |d| / max |on-board|: a simulated log replays to ~1e-13; 1e-6 is the documented bound
-    "rel": (1e-3, 1e-6),
+    # replay vs on-board, max |d| / max |on-board|: the sample flights replay to <= 3.7e-12 (their baselines); 1e-10
+    # is ~30x that for other machines' last bits, and far below any real change (>= 1e-3)
+    "rel": (1e-3, 1e-10),
     "count": (0.0, 0.0),
     "flag": (0.0, 0.0),
     "label": (0.0, 0.0),
@@ -199,6 +202,9 @@ def _ident_figures(rep: dict[str, Any], out: dict[str, Figure]) -> None:
         inr = rep["inertia_by_segment"][i]
         for j, ax in enumerate("xyz"):  # None where not identifiable
             out[f"{p}.J_{ax}{ax}"] = Figure.of(inr["J_diag"][j], "kg m^2")
+        products = inr.get("J_products") or [None, None, None]
+        for j, ax in enumerate(("xy", "xz", "yz")):
+            out[f"{p}.J_{ax}"] = Figure.of(products[j], "kg m^2")
     out["ident.handle_arm_m"] = Figure.of(rep.get("handle_arm_m"), "m")
     out["ident.handle_arm_source"] = Figure.of(rep.get("handle_arm_source"), "label")
     out["ident.wrench_source"] = Figure.of(rep.get("wrench_source"), "label")
@@ -217,6 +223,16 @@ def _ident_figures(rep: dict[str, Any], out: dict[str, Figure]) -> None:
         out[f"ident.admittance.{ch}.D"] = Figure.of(e.get("D") if ok else None, "N m s/rad" if yaw else "N s/m")
         out[f"ident.admittance.{ch}.r2"] = Figure.of(e.get("r2") if ok else None, "1")
     out["ident.warnings"] = Figure.of(len(rep.get("warnings", [])), "count")
+
+
+def _accuracy_figures(score: dict[str, Any], out: dict[str, Figure]) -> None:
+    """The identification's errors against the log's truth (:func:`ident.score.score_identification`), kept apart
+    from the figures (``accuracy.*``): the identification never reads truth, these score it."""
+    for i, seg in enumerate(score["segments"]):
+        if seg["mass_truth_kg"] is not None:
+            out[f"accuracy.seg{i}.mass_error_kg"] = Figure.of(seg["mass_error_kg"], "kg")
+    if score["handle_arm_truth_m"] is not None:
+        out["accuracy.handle_arm_error_m"] = Figure.of(score["handle_arm_error_m"], "m")
 
 
 _EST_FIGURES = (("rmse", "rmse_N", "rmse_Nm"), ("bias", "bias_N", "bias_Nm"),
@@ -283,6 +299,7 @@ def flight_figures(log: FlightLog, params: Params, path: Path | None = None) -> 
     stream, too little data) is put in ``unavailable`` with its reason and contributes only its ``available`` flag."""
     from ident.compare import compare_flight
     from ident.report import identify_flight
+    from ident.score import score_identification
     from palletrone_logs.clikit import jsonable
     from replay.estimate import estimate
     from replay.flight import FlightAnalysis
@@ -307,6 +324,7 @@ def flight_figures(log: FlightLog, params: Params, path: Path | None = None) -> 
         unavailable["ident"] = _reason(err, where)
     else:
         _ident_figures(rep, out)
+        _accuracy_figures(score_identification(log, rep), out)
     out["ident.available"] = Figure.of("ident" not in unavailable, "flag")
     try:
         cmp_rep = jsonable(compare_flight(flight, None).summary.to_json())

@@ -112,12 +112,20 @@ class Sensors:
 
 @dataclass(frozen=True)
 class Nominal:
-    """Nominal model the controller believes in: m_bar, J_bar, payload range, handle arm for Eq. (8)."""
+    """Nominal model the controller believes in: m_bar, J_bar, payload range, handle arm for Eq. (8), and the
+    handle's lateral offset (``y_h - y_c``, m; 0 when a profile does not give it) for the yaw torque of a push."""
 
     mass: float
     max_mass_ratio: float
     inertia: Vec3
     handle_arm: float
+    handle_lateral: float = 0.0
+
+    @property
+    def handle_vector(self) -> Vec3:
+        """m, body FRD: the nominal ᴮp_h - ᴮp_c (Eq. 2) — ``(handle_arm, handle_lateral, 0)``; what the estimators
+        and the event timeline use (never the simulator's ``vehicle.handle`` / ``vehicle.com``)."""
+        return (self.handle_arm, self.handle_lateral, 0.0)
 
 
 @dataclass(frozen=True)
@@ -370,6 +378,7 @@ _RANGES: tuple[tuple[str, _Range], ...] = (
     ("nominal.max_mass_ratio", _Range(1.0, 100.0)),
     ("nominal.inertia", _Range(1e-6, 1e4, "kg m^2")),
     ("nominal.handle_arm", _Range(1e-3, 100.0, "m", magnitude=True)),
+    ("nominal.handle_lateral", _Range(-100.0, 100.0, "m")),
     ("loop.rate_hz", _Range(1.0, 1e5, "Hz")),
     ("dob.*.*.cutoff", _Range(0.0, 1e5, "rad/s", lo_open=True)),
     ("dob.*.*.damping", _Range(0.0, 100.0, lo_open=True)),

@@ -1,11 +1,11 @@
 """What-if: re-simulate a recorded flight closed loop, driven by its human wrench, with changed parameters.
 
-The human wrench at the handle comes from ``human_wrench_truth`` when the log has it (its torque about the CoM is
-turned back into a handle torque with the profile's CoM), else from the estimate (Eq. 8: the log's
-``onboard_estimate``, or the replayed one): ``H_f = (f_x, f_y, f_z)`` and a yaw torque such that the lumped yaw torque
-``e_t,z`` is reproduced (Eq. 3). Cargo follows ``mass_truth`` when logged (mass above the vehicle's, at its CoM).
+The human wrench at the handle comes from the estimate (Eq. 8: the log's ``onboard_estimate``, or the replayed one;
+never from truth): ``H_f = (f_x, f_y, f_z)`` and a yaw torque such that the lumped yaw torque
+``e_t,z`` is reproduced (Eq. 3). Cargo, and any slow force that is not the person's, enters as the vertical force
+the DOB saw beyond the Eq. (8) estimate, at the CoM (:func:`non_human_force`; truth is never read).
 
-Both the original and the changed parameters are simulated with the same wrench, seed and cargo, so the report
+Both the original and the changed parameters are simulated with the same wrenches and seed, so the report
 isolates the effect of the change; the recorded trajectory (``pose``) is compared with the original re-simulation
 as a check of how well the simulator reproduces the flight.
 """
@@ -26,7 +26,6 @@ from palletrone_logs.errors import OutputError
 from replay.errors import MissingStreamError
 from replay.estimate import estimate, hold
 from replay.params import Params
-from replay.plant import Cargo
 from replay.sim import SimResult, simulate
 
 FloatArray = NDArray[np.float64]
@@ -40,14 +39,9 @@ def check_output_suffix(path: Path) -> None:
 
 
 def human_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[FloatArray, str]:
-    """(N, 6) ``(H_f, H_t)`` N, N·m body FRD at the handle on stamps ``t``, and its source."""
-    handle = np.asarray(params.vehicle.handle, dtype=float)
-    arm = handle - np.asarray(params.vehicle.com, dtype=float)
-    if "human_wrench_truth" in log and log["human_wrench_truth"].has("fx", "tx"):
-        s = log["human_wrench_truth"]
-        v = hold(np.asarray(s.t_ns), s.columns("fx", "fy", "fz", "tx", "ty", "tz"), t)
-        h_t = v[:, 3:] - np.cross(arm, v[:, :3])  # Eq. (2) inverted: H_t = E_t - (p_h - p_c) x H_f
-        return np.column_stack([v[:, :3], h_t]), "human_wrench_truth"
+    """(N, 6) ``(H_f, H_t)`` N, N·m body FRD at the handle on stamps ``t``, and its source: the estimate (truth is
+    never read: a real flight has none)."""
+    arm = np.asarray(params.nominal.handle_vector, dtype=float)  # what the estimate's lumped yaw torque assumed
     if "onboard_estimate" in log and log["onboard_estimate"].has("human_fx"):
         s = log["onboard_estimate"]
         w = hold(np.asarray(s.t_ns), s.columns("human_fx", "human_fy", "human_fz", "human_tz"), t)
@@ -62,20 +56,29 @@ def human_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[
     return out, src
 
 
-def cargo_events(log: FlightLog, params: Params, t0: int) -> list[tuple[float, Cargo | None]]:
-    if "mass_truth" not in log or len(log["mass_truth"]) == 0:
-        return []
-    s = log["mass_truth"]
-    m = s["mass"]
-    ts = (np.asarray(s.t_ns) - t0) * 1e-9
-    events: list[tuple[float, Cargo | None]] = []
-    last = None
-    for ti, mi in zip(ts.tolist(), m.tolist(), strict=True):
-        extra = round(mi - params.vehicle.mass, 6)
-        if extra != last:
-            events.append((max(ti, 0.0), Cargo(extra) if extra > 1e-9 else None))
-            last = extra
-    return events
+NON_HUMAN_MEDIAN_S = 1.0
+"""s: the running median that keeps the slow part (cargo, a steady pull) of the non-human vertical force."""
+
+
+def non_human_force(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tuple[FloatArray, str]:
+    """(N, 3) N world NED at the CoM on stamps ``t``: the vertical force the force DOB saw that the Eq. (8) estimate
+    does not give the person, ``e_f,z - f_ho,z`` (Eq. 7-8: cargo adds force without torque), its 1 s running median
+    (:data:`NON_HUMAN_MEDIAN_S`; level flight, body z = world z), and its source. This is how the what-if carries a
+    cargo (as its weight, not its inertia) without reading truth."""
+    from scipy.ndimage import median_filter
+
+    if "onboard_estimate" in log and log["onboard_estimate"].has("dob_fz", "human_fz"):
+        s = log["onboard_estimate"]
+        d = hold(np.asarray(s.t_ns), (s["dob_fz"] - s["human_fz"])[:, None], t)[:, 0]
+        src = "onboard_estimate"
+    else:
+        tab = estimate(log, params).table
+        d = hold(tab["t_ns"].to_numpy(), (tab["dob_fz"] - tab["human_fz"]).to_numpy()[:, None], t)[:, 0]
+        src = "replayed estimate"
+    width = max(1, round(NON_HUMAN_MEDIAN_S / params.loop.dt))
+    out = np.zeros((len(t), 3))
+    out[:, 2] = median_filter(d, size=width, mode="nearest")
+    return out, f"{src}: e_f,z - f_ho,z, {NON_HUMAN_MEDIAN_S:g} s median"
 
 
 @dataclass
@@ -122,7 +125,8 @@ class WhatIfResult:
     def format(self) -> str:
         r = self.report
         lines = [f"whatif: {r['samples']} steps ({r['duration_s']:.1f} s), human wrench from {r['human_source']}, "
-                 f"{len(r['cargo_events'])} cargo event(s)", f"  changes: {', '.join(r['changes'])}"]
+                 f"non-human vertical force mean {r['non_human_force_N']['mean']:.1f} N ({r['non_human_source']})",
+                 f"  changes: {', '.join(r['changes'])}"]
         for tag in ("base", "new"):
             q = r[tag]
             lines.append(f"  {tag:<5} final position {np.round(q['final_position_m'], 3).tolist()} m, "
@@ -150,27 +154,28 @@ def _summary(res: SimResult) -> dict[str, Any]:
 
 
 def whatif(log: FlightLog, base: Params, changed: Params, *, seed: int = 0) -> WhatIfResult:
-    """Re-simulate ``log`` with ``base`` and ``changed`` parameters (same wrench, cargo and seed) and compare."""
+    """Re-simulate ``log`` with ``base`` and ``changed`` parameters (same wrenches and seed) and compare."""
     if base.loop.rate_hz != changed.loop.rate_hz:
         raise MissingStreamError("whatif compares runs at one control rate; do not change loop.rate_hz")
-    ref = next((log[n] for n in ("imu", "human_wrench_truth", "onboard_estimate", "wrench_cmd") if n in log), None)
+    ref = next((log[n] for n in ("imu", "onboard_estimate", "wrench_cmd") if n in log), None)
     if ref is None or len(ref) < 2:
-        raise MissingStreamError(f"{log.metadata.source_file}: whatif needs a timed stream (imu, human_wrench_truth, "
-                                 f"onboard_estimate or wrench_cmd); the log has {list(log)}")
+        raise MissingStreamError(f"{log.metadata.source_file}: whatif needs a timed stream (imu, onboard_estimate or "
+                                 f"wrench_cmd); the log has {list(log)}")
     t0, t1 = int(ref.t_ns[0]), int(ref.t_ns[-1])
     dt_ns = round(1e9 * base.loop.dt)
     t = t0 + np.arange((t1 - t0) // dt_ns + 1, dtype=np.int64) * dt_ns
     h, src = human_wrench(log, base, t)
-    events = cargo_events(log, base, t0)
+    ext, ext_src = non_human_force(log, base, t)
     duration = len(t) * base.loop.dt
-    runs = [simulate(p, duration, human=h, cargo_events=events, seed=seed) for p in (base, changed)]
+    runs = [simulate(p, duration, human=h, external=ext, seed=seed) for p in (base, changed)]
     pb, pn = runs[0].signals["position"], runs[1].signals["position"]
     dp = np.linalg.norm(pn - pb, axis=1)
     report: dict[str, Any] = {
         "samples": len(t),
         "duration_s": duration,
         "human_source": src,
-        "cargo_events": [[tt, None if c is None else c.mass] for tt, c in events],
+        "non_human_source": ext_src,
+        "non_human_force_N": {"mean": float(np.mean(ext[:, 2])), "max": float(np.max(np.abs(ext[:, 2])))},
         "changes": _changes(base, changed),
         "base": _summary(runs[0]),
         "new": _summary(runs[1]),

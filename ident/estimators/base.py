@@ -209,9 +209,8 @@ class FlightInputs:
 
     @property
     def handle_vector(self) -> FloatArray:
-        """(3,) m, body FRD: ᴮp_h - ᴮp_c (Eq. 2), from the profile's handle and CoM."""
-        out: FloatArray = np.asarray(self.params.vehicle.handle, dtype=float) - np.asarray(self.params.vehicle.com,
-                                                                                          dtype=float)
+        """(3,) m, body FRD: ᴮp_h - ᴮp_c (Eq. 2), the profile's nominal (never the simulator's vehicle)."""
+        out: FloatArray = np.asarray(self.params.nominal.handle_vector, dtype=float)
         return out
 
     @property

@@ -79,8 +79,18 @@ def test_identification_and_scene(reviewed) -> None:
     rls = ents["/ident/mass/recursive"]
     assert len(rls.times) == len(log["imu"])
     assert ents["/ident/frf"].static["EncodedImage:media_type"] == ["image/png"]
-    assert "not identifiable" in ents["/ident/inertia"].static["TextDocument:text"][0] or \
-        "±" in ents["/ident/inertia"].static["TextDocument:text"][0]
+    # diag(J) is not identifiable on any axis of this flight, and the review must say so rather than show a number
+    # (the profile's J = 0.458 kg·m² echoed, replay/profiles/paper.toml, or a fit that read human_wrench_truth,
+    # which identification never does: issue 14). Why: ident/inertia.py fits only contact-free samples and needs
+    # >= MIN_FIT_S = 1 s of them with an angular-excitation SNR >= 5; in the first 3 s of exp3-cargo
+    # (tests/dashboards/conftest.py, replay/scenarios.py::_exp3) the vehicle hovers level until the person's push
+    # ramps in from 0.8 s (their yaw torque from 1.5 s), so less than 1 s is contact-free and nothing turns the
+    # vehicle in it (measured: excitation SNR 0.0, fitted on 0.00 s, on all three axes).
+    inertia = ents["/ident/inertia"].static["TextDocument:text"][0].splitlines()
+    assert [row for row in inertia if row.startswith("| 0 ")] == \
+        ["| 0 | not identifiable | not identifiable | not identifiable | actuators, contact-free samples |"], inertia
+    assert not any(row.startswith("| 1 ") for row in inertia) and "±" not in "\n".join(inertia)  # one mass segment
+    assert "inertia diag(J), segment 0: [not identifiable, not identifiable, not identifiable] kg·m²" in stdout
     # the vehicle's transform follows the pose (thinned to <= 50 Hz), translation equal to the pose
     v = ents["/world/vehicle"]
     pose = log["pose"]

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from palletrone_logs import CorruptLogError
-from palletrone_logs.sources import BOMB_FLOOR_BYTES, MAX_RATIO
+from palletrone_logs.sources import BOMB_FLOOR_BYTES, MAX_CHUNK_BYTES, MAX_RATIO
 
 from . import harness as h
 
@@ -34,11 +34,16 @@ def test_seeds_load(seeds: dict[str, Path]) -> None:
     rep = h.run([h.Case(i, n, "none", "", p.read_bytes(), p.suffix) for i, (n, p) in enumerate(sorted(seeds.items()))],
                 seeds["ros2.mcap"].parent / "work")
     by = {o.seed: o for o in rep.outcomes}
+    # what 64 KiB of zeros decodes as, in each lz4 bomb: not a refusal of the chunk, a message that is no message
+    not_a_message = {"bomb-lz4.bag": "topic /data_log: message is 65536 bytes but its fields end at 12",
+                     "bomb-lz4.mcap": "topic /palletrone/imu: big-endian CDR is not supported"}
     for name, o in by.items():
         if name.startswith("bomb-"):
-            assert o.status == "error", (name, o)
+            assert o.status == "error" and o.error == "CorruptLogError", (name, o)
             if "lz4" not in name:
                 assert "a decompression bomb?" in o.message and o.rss_growth < 32 * h.MIB, (name, o)
+            else:
+                assert not_a_message[name] in o.message, (name, o)
         else:
             assert o.status == "ok", (name, o)
     assert {"ros2.mcap", "ros2-noindex.mcap", "json.mcap", "ros2.db3", "ros1-bz2.bag", "lab-93.bag",
@@ -59,9 +64,17 @@ def test_bomb_claims(seeds: dict[str, Path], seed_name: str) -> None:
             h._put(out, f, claim & ((1 << (8 * f.width)) - 1))
         cases.append(h.Case(i, seed_name, "bomb_claim", str(claim), bytes(out), Path(seed_name).suffix))
     rep = h.run(cases, seeds[seed_name].parent / "work")
+    assert [o.detail for o in rep.outcomes] == [c.detail for c in cases]
+    (width,) = {f.width for f in usize}
     for o in rep.outcomes:
-        assert o.status == "error" and o.rss_growth < BOMB_MIB * h.MIB // 2, o
-        assert "chunk" in o.message or "record" in o.message, o
+        assert o.status == "error" and o.error == "CorruptLogError" and o.rss_growth < BOMB_MIB * h.MIB // 2, o
+        claim = int(o.detail) & ((1 << (8 * width)) - 1)  # the claim as it stands in the field
+        if claim > MAX_CHUNK_BYTES:  # refused by the claim, before inflating
+            assert f"chunk claims {claim} bytes uncompressed (limit {MAX_CHUNK_BYTES})" in o.message, o
+        elif seed_name.startswith("bomb-zstd"):  # a zstd frame states its own size: the lie is refused up front
+            assert f"chunk claims {claim} bytes uncompressed, its zstd frame" in o.message, o
+        else:  # lz4 and bz2 state none: inflating stops at the claim
+            assert f"chunk decompresses to more than the {claim} bytes its header claims" in o.message, o
 
 
 def test_claim_limits() -> None:
@@ -146,9 +159,10 @@ def _peak_alloc(fn: object) -> tuple[BaseException | None, int]:
 def test_absurd_mcap_lengths_cost_no_memory(seeds: dict[str, Path], tmp_path: Path) -> None:
     """A 4 GiB record or string length in a small MCAP (with and without a summary) used to make the mcap library
     (and our chunk reader) allocate that much before reading; now the reads are clamped to the file."""
-    from palletrone_logs import LogError, load
+    from palletrone_logs import FlightLog, LogError, load
 
-    for name in ("ros2-noindex.mcap", "json.mcap", "ros2.mcap"):
+    clean = {name: load(seeds[name]) for name in ("ros2-noindex.mcap", "json.mcap", "ros2.mcap")}
+    for name in clean:
         data = seeds[name].read_bytes()
         flds = [f for f in h.mcap_fields(data) if f.kind == "length"]
         for k, fld in enumerate(flds[:: max(1, len(flds) // 12)]):
@@ -156,9 +170,16 @@ def test_absurd_mcap_lengths_cost_no_memory(seeds: dict[str, Path], tmp_path: Pa
             h._put(out, fld, (1 << (8 * fld.width)) - 1)
             f = tmp_path / f"{k}-{name}"
             f.write_bytes(bytes(out))
-            err, peak = _peak_alloc(lambda f=f: load(f))
-            assert err is None or isinstance(err, LogError), (name, fld, err)
+            got: list[FlightLog] = []
+            err, peak = _peak_alloc(lambda f=f, got=got: got.append(load(f)))
             assert peak < 64 * h.MIB, (name, fld, peak)
+            if err is not None:
+                assert isinstance(err, LogError) and str(f) in str(err), (name, fld, repr(err))
+                continue
+            # it loaded: the absurd length lay in a record the reader did not need (the header, or a summary record
+            # while the data section is read as it is), so the log is the unmodified file's, sample for sample
+            (log,) = got
+            assert list(log) == list(clean[name]) and all(log[n].equals(clean[name][n]) for n in log), (name, fld)
 
 
 def test_sqlite_null_in_topics_table(seeds: dict[str, Path], tmp_path: Path) -> None:

@@ -27,7 +27,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from palletrone_logs import FlightLog, PalletroneError, Stream, load
+from palletrone_logs import FlightLog, Stream, load
 from palletrone_logs.cli import main as logs_main
 from palletrone_logs.quality import quality_report
 from palletrone_logs.schema import STREAMS
@@ -143,7 +143,8 @@ def test_quality_report_counts_and_warns(name: str, anoms: list[Anomaly]) -> Non
     gap = bool(pos.size) and bool(np.any(dt > max(5 * np.median(pos), 1e6)))
     anomalous = any(exp.values()) or gap
     assert bool(q.warnings) == anomalous, (q.warnings, exp)
-    assert q.rate_hz is None or (math.isfinite(q.rate_hz) and q.rate_hz > 0)
+    # documented (quality.py): 1 / median of the positive stamp differences; None only when there is none
+    assert q.rate_hz == (pytest.approx(1e9 / float(np.median(pos))) if pos.size else None)
     assert math.isfinite(q.max_gap_s)
 
 
@@ -226,11 +227,25 @@ def test_written_files_keep_every_sample_with_its_stamp(name: str, anoms: list[A
         assert code == 0 and json.loads(out)["streams"][name]["count"] == len(src)
 
 
-@pytest.mark.parametrize("drop", [["imu"], ["pose"], ["wrench_cmd", "actuators"], ["imu", "pose", "wrench_cmd"]])
-def test_missing_streams(tmp_path: Path, drop: list[str]) -> None:
+# what the replay and the identification need (replay.flight, ident): imu (accel and gyro) and the applied wrench
+# (wrench_cmd or actuators); without pose they run with a warning. The first missing need is the one named.
+NEEDS_IMU = r"needs 'imu' with accel_\* and gyro_\* \(has no imu stream\)"
+NEEDS_WRENCH = r"needs 'wrench_cmd' or 'actuators' \(thrust and servo\) to know the applied wrench"
+MISSING = {  # dropped streams -> the MissingStreamError message, or None: runs, with a warning naming pose
+    ("imu",): NEEDS_IMU,
+    ("pose",): None,
+    ("wrench_cmd", "actuators"): NEEDS_WRENCH,
+    ("imu", "pose", "wrench_cmd"): NEEDS_IMU,
+}
+
+
+@pytest.mark.parametrize("drop", list(MISSING), ids="+".join)
+def test_missing_streams(tmp_path: Path, drop: tuple[str, ...]) -> None:
     """A log without some streams loads; ``validate`` names them as absent; the replay works with a warning (no
-    pose) or refuses with our error naming what it needs; so does identification."""
+    pose) or refuses with our error naming what it needs; so does identification (on the 4 s flight: the 0.3 s one
+    is refused for its length whatever it lacks)."""
     from ident.cli import identify
+    from replay.errors import MissingStreamError
     from replay.estimate import estimate
 
     log = FlightLog([s for n, s in short_log().items() if n not in drop], short_log().metadata)
@@ -242,16 +257,21 @@ def test_missing_streams(tmp_path: Path, drop: list[str]) -> None:
     assert "absent streams: " in out and all(n in out.split("absent streams: ")[1] for n in drop)
     rep = quality_report(back)
     assert set(drop) <= set(rep.absent)
-    try:
-        res = estimate(back, params())
-    except PalletroneError as e:
-        assert any(n in str(e) for n in drop)
-    else:
-        assert drop == ["pose"] and any("no pose" in w for w in res.warnings)
-        assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
-    if drop != ["pose"]:
-        with pytest.raises(PalletroneError):
-            identify(back, params())
+    long = FlightLog([s for n, s in base_log().items() if n not in drop], base_log().metadata)
+    needs = MISSING[drop]
+    if needs is not None:
+        with pytest.raises(MissingStreamError, match=needs) as e:
+            estimate(back, params())
+        assert str(f) in str(e.value)
+        with pytest.raises(MissingStreamError, match=needs):
+            identify(long, params())
+        return
+    res = estimate(back, params())
+    assert any(w.startswith("no pose attitude") for w in res.warnings), res.warnings
+    assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
+    ident = identify(long, params())
+    assert any("no pose in the log" in w for w in ident["warnings"]), ident["warnings"]
+    _assert_vehicle_mass(ident)
 
 
 @SETTINGS
@@ -310,35 +330,66 @@ def _clean_identification() -> tuple[frozenset[str], frozenset[str]]:
     return frozenset(_nonfinite_paths(rep)), frozenset(rep["warnings"])
 
 
-def _check_identification(log: FlightLog) -> None:
-    """Works with finite numbers (or new non-finite ones with a new warning), or refuses with our error."""
+VEHICLE_KG = 7.635  # exp1-4dof carries no cargo: the vehicle's mass, Table I m̄ (replay/profiles/paper.toml)
+
+
+def _assert_vehicle_mass(rep: dict[str, Any]) -> None:
+    """One mass segment, the vehicle's mass to 20 g (the clean 4 s flight gives 7.6346 kg): a number, never None or
+    NaN, and not moved by an anomaly that was held or dropped."""
+    masses = [s["mass_kg"] for s in rep["mass_segments"]]
+    assert len(masses) == 1 and masses[0] is not None and abs(masses[0] - VEHICLE_KG) < 0.02, masses
+
+
+def _identify_works(log: FlightLog, expected: list[str]) -> list[str]:
+    """Identification of ``log`` runs (an error of ours fails the test as much as any other: these cases are meant to
+    work), says each ``expected`` (a warning starting with it), gives no new non-finite figure, and finds the
+    vehicle's mass. Returns the warnings the clean flight does not have."""
     from ident.cli import identify
 
-    try:
-        rep = identify(log, params())
-    except PalletroneError:
-        return
+    rep = identify(log, params())
     base_nonfinite, base_warnings = _clean_identification()
-    new_nonfinite = _nonfinite_paths(rep) - base_nonfinite
-    new_warnings = set(rep["warnings"]) - base_warnings
-    assert not new_nonfinite or new_warnings, sorted(new_nonfinite)[:5]
-    # a mass is a finite number, or None (not available); NaN would be a number nobody asked for
-    assert all(s["mass_kg"] is None or math.isfinite(s["mass_kg"]) for s in rep["mass_segments"])
+    new_warnings = sorted(set(rep["warnings"]) - base_warnings)
+    for e in expected:
+        assert any(w.startswith(e) for w in new_warnings), (e, new_warnings)
+    assert not _nonfinite_paths(rep) - base_nonfinite, sorted(_nonfinite_paths(rep) - base_nonfinite)[:5]
+    _assert_vehicle_mass(rep)
+    return new_warnings
+
+
+def _dropped(name: str, log: FlightLog) -> list[str]:
+    """The warning replay.sanitize gives when it drops the samples of ``name`` whose stamps do not increase (counted
+    here with :func:`_kept`), or none when every stamp increases."""
+    n = int((~_kept(np.asarray(log[name].t_ns))).sum())
+    return [f"{name}: {n} sample(s) whose stamp is not later than an earlier one were dropped"] if n else []
+
+
+def _held(name: str, log: FlightLog) -> list[str]:
+    """The warning replay.sanitize gives when it holds the samples of ``name`` that have a NaN or inf."""
+    n = int((~np.isfinite(np.asarray(log[name].data))).any(axis=1).sum())
+    assert n
+    return [f"{name}: {n} sample(s) with NaN or inf"]
 
 
 IDENT_OK = {
     "one duplicate imu stamp": ("imu", [Anomaly("duplicate", 0.4, 0.0)]),
     "swapped imu stamps": ("imu", [Anomaly("swap", 0.6, 0.0)]),
     "pose clock steps back 1 s": ("pose", [Anomaly("jump_back", 0.5, 1.0)]),
-    "pose gap of 2 s": ("pose", [Anomaly("gap", 0.5, 2.0)]),
+    "pose gap of 2 s": ("pose", [Anomaly("gap", 0.5, 2.0)]),  # nothing dropped: every stamp still increases
     "wrench_cmd duplicates": ("wrench_cmd", [Anomaly("duplicate", 0.3, 4.0), Anomaly("duplicate", 0.7, 4.0)]),
 }
+DROPPED = {"one duplicate imu stamp": 1, "swapped imu stamps": 1, "pose clock steps back 1 s": 200,
+           "pose gap of 2 s": 0, "wrench_cmd duplicates": 10}  # by construction (inject); _kept counts them too
 
 
 @pytest.mark.parametrize("case", list(IDENT_OK))
 def test_identify_with_mild_anomalies(case: str) -> None:
     name, anoms = IDENT_OK[case]
-    _check_identification(inject(base_log(), name, anoms))
+    log = inject(base_log(), name, anoms)
+    n = DROPPED[case]
+    expected = [f"{name}: {n} sample(s) whose stamp is not later than an earlier one were dropped"] if n else []
+    assert _dropped(name, log) == expected  # the construction and the count of _kept agree
+    new = _identify_works(log, expected)
+    assert [w for w in new if "sample(s)" in w] == expected  # and nothing else was dropped or held
 
 
 def _dup_half(log: FlightLog) -> FlightLog:
@@ -357,13 +408,13 @@ def _inf_row(log: FlightLog, name: str) -> FlightLog:
 
 IDENT_BAD = {
     # were: a zero time step (median of the stamp differences) and a ZeroDivisionError in ident/mass.py
-    "half the imu stamps duplicated": ("imu", "dropped", lambda log: _dup_half(log)),
+    "half the imu stamps duplicated": ("imu", _dropped, lambda log: _dup_half(log)),
     # were: numpy.linalg.LinAlgError ('SVD did not converge') escaping from the identification
-    "an inf imu row": ("imu", "NaN or inf", lambda log: _inf_row(log, "imu")),
+    "an inf imu row": ("imu", _held, lambda log: _inf_row(log, "imu")),
     # were: ValueError('array must not contain infs or NaNs') from numpy
-    "a NaN pose sample": ("pose", "NaN or inf", lambda log: inject(log, "pose", [Anomaly("nan", 0.3, 0.0)])),
+    "a NaN pose sample": ("pose", _held, lambda log: inject(log, "pose", [Anomaly("nan", 0.3, 0.0)])),
     # was: the mass NaN, with only an unrelated warning about contact
-    "a NaN wrench_cmd sample": ("wrench_cmd", "NaN or inf",
+    "a NaN wrench_cmd sample": ("wrench_cmd", _held,
                                 lambda log: inject(log, "wrench_cmd", [Anomaly("nan", 0.3, 0.0)])),
 }
 
@@ -371,17 +422,12 @@ IDENT_BAD = {
 @pytest.mark.parametrize("case", list(IDENT_BAD))
 def test_identify_with_bad_input(case: str) -> None:
     """Identification holds NaN/inf samples and drops non-increasing stamps (replay.sanitize), says so in its
-    warnings, and its numbers stay finite."""
-    from ident.cli import identify
-
+    warnings with the count, and its numbers stay finite."""
     stream, what, make = IDENT_BAD[case]
     log = make(base_log())
     try:
-        _check_identification(log)
+        _identify_works(log, what(stream, log))
     except AssertionError:
         raise
-    except Exception as err:  # anything not ours is the defect
+    except Exception as err:  # any error, ours included, is the defect: these flights must be identified
         raise AssertionError(f"{type(err).__name__}: {err}") from err
-    rep = identify(log, params())
-    assert any(w.startswith(f"{stream}: ") and what in w for w in rep["warnings"]), rep["warnings"]
-    assert all(math.isfinite(s["mass_kg"]) for s in rep["mass_segments"])

@@ -23,22 +23,30 @@ def _stream(name: str, t: np.ndarray, data: np.ndarray) -> Stream:
 
 
 def _mass_damper_log(M: float, D: float, seed: int) -> FlightLog:
-    """30 s in which the body moves *exactly* as 1/(M s² + D s) (Eq. 5) of a seeded random push along x, yaw 0;
-    pose at 200 Hz with 1 mm of noise: the fit must give back M and D."""
+    """30 s in which the body moves *exactly* as 1/(M s² + D s) (Eq. 5) of a seeded random push f along x, yaw 0,
+    written as a real vehicle logs it (no truth): the IMU's specific force (level: its x part is the acceleration,
+    z is -g), the actuators' command that, with the person's push, gives that motion (``F_p = m a - f``, Eq. 1-2,
+    m = the paper's 7.635 kg hovering on ``F_p,z = -m g``), and the pose at 200 Hz with 1 mm of noise: the fit must
+    give back M and D from the flight's own signals."""
     rng = np.random.default_rng(seed)
     fs, n = 1000, 30_000
     t = np.arange(n) / fs
     b, a = signal.butter(2, 1.0, fs=fs)  # a person's push: below ~1 Hz
     f = signal.lfilter(b, a, rng.normal(0.0, 60.0, n))
-    _, x, _ = signal.lsim(([1.0], [M, D, 0.0]), f, t)
+    _, v, _ = signal.lsim(([1.0], [M, D]), f, t)  # velocity of M a + D v = f
+    x = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
+    acc = (f - D * v) / M
+    m, g = 7.635, PAPER.vehicle.gravity
     t_ns = T0 + np.arange(n, dtype=np.int64) * 1_000_000
     k = np.arange(0, n, 5)
     pose = np.zeros((k.size, 7))
     pose[:, 0] = x[k] + rng.normal(0.0, 1e-3, k.size)
     pose[:, 3] = 1.0
-    wrench = np.zeros((n, 6))
-    wrench[:, 0] = f
-    streams = [_stream("pose", t_ns[k], pose), _stream("human_wrench_truth", t_ns, wrench)]
+    imu = np.zeros((n, 6))
+    imu[:, 0], imu[:, 2] = acc, -g
+    cmd = np.zeros((n, 6))
+    cmd[:, 0], cmd[:, 2] = m * acc - f, -m * g  # Eq. (1)-(2): m a = F_p + H
+    streams = [_stream("pose", t_ns[k], pose), _stream("imu", t_ns, imu), _stream("wrench_cmd", t_ns, cmd)]
     return FlightLog(streams, LogMetadata("mass-damper", "memory", "test"))
 
 
@@ -46,9 +54,10 @@ def _mass_damper_log(M: float, D: float, seed: int) -> FlightLog:
 def test_recovers_a_known_mass_and_damper(M: float, D: float, seed: int) -> None:
     x = rendered_admittance(_mass_damper_log(M, D, seed), PAPER)["channels"]["x"]
     assert x["identifiable"] and x["r2"] > 0.95
-    # measured: (2.993, 12.02), (29.68, 16.03), (0.489, 16.00)
-    assert x["M"] == pytest.approx(M, rel=0.03, abs=0.03)
-    assert x["D"] == pytest.approx(D, rel=0.01)
+    # measured from the flight's own signals: (2.980, 11.97), (29.66, 16.05), (0.473, 15.79); the identified mass's
+    # error enters the force estimate as (m_hat - m) a, largest where the felt mass is small (a = f / M)
+    assert x["M"] == pytest.approx(M, rel=0.03, abs=0.05)
+    assert x["D"] == pytest.approx(D, rel=0.025)
     assert x["M_std"] < 0.03 * M and x["D_std"] < 0.05 * D
     assert x["designed_M"] == PAPER.admittance.horizontal.M and x["D_ratio"] == pytest.approx(x["D"] / 16.0)
     # the channels nobody pushed on are named, never numbers
@@ -98,7 +107,7 @@ def test_rendered_damping_follows_the_design(tunings: dict) -> None:  # type: ig
 
 def test_no_push_and_no_pose_are_not_identifiable() -> None:
     rep = rendered_admittance(load(sample_path("exp2-pulley.mcap")), PAPER)  # a tether, no human
-    assert rep["input"] == "human_wrench_truth"
+    assert rep["input"].startswith("force: m f_imu - F_p")  # the flight's own signals, never truth
     assert all(not e["identifiable"] for e in rep["channels"].values())
     log = load(sample_path("exp1-4dof.mcap"))
     no_pose = FlightLog([log[s] for s in log if s != "pose"], log.metadata)

@@ -82,7 +82,9 @@ def test_missing_inputs_named_and_others_run(gust: FlightLog) -> None:
     log = FlightLog({n: s for n, s in gust.items() if n not in ("velocity", "pose")}, gust.metadata)
     rep = compare_flight(log, PAPER).report
     assert "'pose'" in rep["estimators"]["ukf"]["error"]
-    assert "'velocity'" in rep["estimators"]["momentum"]["error"] or "'pose'" in rep["estimators"]["momentum"]["error"]
+    # with neither, the velocity (logged, else derived from the pose: replay.flight) names both
+    assert "needs stream 'velocity' (vx, vy, vz) or a 'pose' (x, y, z) to derive it from" in \
+        rep["estimators"]["momentum"]["error"]
     assert rep["estimators"]["dob"]["error"] is None and rep["estimators"]["kf"]["error"] is None
 
 

@@ -49,8 +49,9 @@ def test_cargo_event_segments_and_com() -> None:
     first, second = res.segments
     assert second.t_start_s == pytest.approx(6.0, abs=0.5)  # issue 4: cargo event time within 0.5 s
     assert first.mass_kg == pytest.approx(7.635, rel=0.01) and second.mass_kg == pytest.approx(10.565, rel=0.01)
-    assert first.com_offset_m == pytest.approx([0.0, 0.0], abs=0.01)
-    assert second.com_offset_m == pytest.approx([2.93 * 0.1 / 10.565, 2.93 * 0.05 / 10.565], abs=0.01)  # ≤ 1 cm
+    # measured within 0.01 mm and 0.27 mm; bound ~4x the worst (issue 4 asked for 1 cm)
+    assert first.com_offset_m == pytest.approx([0.0, 0.0], abs=0.001)
+    assert second.com_offset_m == pytest.approx([2.93 * 0.1 / 10.565, 2.93 * 0.05 / 10.565], abs=0.001)
     assert np.isfinite(res.rls).all() and res.rls[-1] == pytest.approx(10.565, rel=0.03)
 
 
@@ -65,17 +66,29 @@ def test_cargo_event_on_other_noise_draws(seed: int) -> None:
     assert [s.mass_kg for s in res.segments] == pytest.approx([7.635, 10.565], rel=0.01)
 
 
-@pytest.mark.parametrize("name", ["exp1-4dof.mcap", "exp3-cargo.mcap", "ident-excitation.mcap"])
-def test_handle_arm(name: str) -> None:
-    """x_h - x_c: exact from human_wrench_truth when logged; from the flight's own signals (e_t,y against the human
-    force the identified mass leaves unexplained, Eq. 2-3) within 10 % of the handle's 0.55 m (paper Table I, CoM at
-    the origin; ident-excitation's cargo moves it to 0.522 m for its second half). Measured 0.559, 0.524, 0.578."""
+# (flight, bound on |identified - truth| m): measured errors 0.0019 (exp1-4dof), 0.027 (exp3-cargo: its cargo raises
+# the CoM 6.9 cm and its J is not identifiable, so the nominal J and a CoM height of 0 stay in the fit), 0.020
+# (ident-excitation, against the truth's fit over both segments, 0.550 and 0.522 m); bounds ~2.5x those
+@pytest.mark.parametrize(("name", "bound"), [("exp1-4dof.mcap", 0.005), ("exp3-cargo.mcap", 0.07),
+                                             ("ident-excitation.mcap", 0.05)])
+def test_handle_arm(name: str, bound: float) -> None:
+    """x_h - x_c from the flight's own signals only (the pitch torque the actuators leave unexplained against the
+    human force the identified mass leaves unexplained, Eq. 1-2), judged against the truth's own fit
+    (:func:`ident.score.truth_handle_arm`; paper Table I: 0.55 m with the CoM at the origin). The same with the
+    truth removed: it is never read."""
+    from ident.score import truth_handle_arm
+
     log = load(sample_path(name))
+    truth = truth_handle_arm(log)
+    assert truth is not None
     rep = identify_mass(log, PAPER)
-    truth = 0.55 if name != "ident-excitation.mcap" else 0.536  # the flight's average arm
-    assert rep.handle_arm_m == pytest.approx(truth, abs=0.002) and "human_wrench_truth" in rep.handle_arm_source
-    assert rep.handle_arm_dob_m == pytest.approx(truth, rel=0.10)
-    no_truth = FlightLog([log[s] for s in log if s != "human_wrench_truth"], log.metadata)
-    rep2 = identify_mass(no_truth, PAPER)
-    assert rep2.handle_arm_m == rep2.handle_arm_dob_m == pytest.approx(rep.handle_arm_dob_m, rel=1e-9)
-    assert "fit of e_t,y" in rep2.handle_arm_source
+    assert rep.handle_arm_m is not None and abs(rep.handle_arm_m - truth) < bound
+    assert "pitch torque residual" in rep.handle_arm_source and rep.handle_arm_dob_m == rep.handle_arm_m
+    no_truth = FlightLog([log[s] for s in log if not s.endswith("_truth")], log.metadata)
+    assert identify_mass(no_truth, PAPER).handle_arm_m == rep.handle_arm_m
+
+
+def test_handle_arm_without_vertical_pushes_is_not_identifiable() -> None:
+    """exp2-pulley has no person at all: the arm is not identifiable — never the profile's 0.55 m echoed."""
+    rep = identify_mass(load(sample_path("exp2-pulley.mcap")), PAPER)
+    assert rep.handle_arm_m is None and rep.handle_arm_source.startswith("not identifiable")

@@ -18,8 +18,10 @@ from typing import Any
 import pytest
 
 from ident.regress import Figure, compare_figures, find_flights, main
+from tests.reference import REPLAY_MATCH
 
 pytest_plugins = ["pytester"]
+
 
 ROOT = Path(__file__).resolve().parents[2]
 SAMPLES = ROOT / "sample_logs"
@@ -85,7 +87,7 @@ def test_replay_reproduces_the_onboard_estimates(sample_run: dict[str, Any]) -> 
         if p.name.startswith("lab-"):
             assert "replay.onboard.max_rel" not in figs
         else:
-            assert figs["replay.onboard.max_rel"]["value"] <= 1e-6
+            assert figs["replay.onboard.max_rel"]["value"] <= REPLAY_MATCH
 
 
 def test_lab_bag_baseline_records_what_cannot_be_computed(sample_run: dict[str, Any]) -> None:

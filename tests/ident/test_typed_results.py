@@ -20,9 +20,10 @@ from replay.params import apply_overrides, load_profile
 
 README = Path(__file__).resolve().parents[2] / "README.md"
 TIMINGS = ("us_per_sample", "seconds", "compile_s")  # wall times: never the same twice
-WITHHOLDING = ["nominal.inertia=[0.05,0.05,0.05]", "nominal.handle_arm=0.15"]
-"""J ≈ 0.46-0.61 kg·m² on ident-excitation (README) is above 5 × 0.05, and its handle arm (0.536 m from the truth,
-measured) above 3 × 0.15: both must be withheld (ident.gate.PLAUSIBLE, ARM_PLAUSIBLE)."""
+WITHHOLDING = ["nominal.inertia=[0.08,0.08,0.08]", "nominal.handle_arm=0.15"]
+"""J ≈ 0.45-0.61 kg·m² on ident-excitation (README) is above 5 × 0.08 (a nominal J such a vehicle can have: above
+ident.gate.SIZE_PLAUSIBLE's 0.1 × m̄ r_arm² = 0.070 kg·m²), and its handle arm (0.556 m, measured) above 3 × 0.15:
+both must be withheld (ident.gate.PLAUSIBLE, ARM_PLAUSIBLE)."""
 
 
 def _strict(text: str) -> Any:
@@ -78,9 +79,9 @@ def _without(log: FlightLog, *names: str) -> FlightLog:
 
 
 def test_the_readme_documents_the_keys_checked_here() -> None:
-    ident = _documented("number). `--json` keys:", "(times in s")
+    ident = _documented("came from. `--json` keys:", "(times in s")
     assert ident["mass_segments"] == {"t_start_s", "t_end_s", "mass_kg", "mass_std_kg"}
-    assert ident["inertia"] == {"J_diag", "J_std", "identifiable"}
+    assert ident["inertia"] == {"J_diag", "J_std", "identifiable", "J_products", "com_z_m", "torque_source", "fit_s"}
     assert {"mass_methods", "com_offset_m", "handle_arm_m", "frf", "rendered_admittance", "events",
             "warnings"} <= set(ident)
     compare = _documented("being set down) are listed as disturbances with their time span. `--json` keys:", "; `-o`")
@@ -114,11 +115,12 @@ def test_ident_json_is_the_reports_to_json_with_the_documented_keys(gust: Path,
 
     assert main([str(gust), "--json"]) == 0
     printed = _strict(capsys.readouterr().out)
-    _check_documented(printed, _documented("number). `--json` keys:", "(times in s"))
+    _check_documented(printed, _documented("came from. `--json` keys:", "(times in s"))
     report = identify_flight(load(gust), load_profile("paper"))
     figures = report.to_json()
-    # the FRF's magnitudes where the push has no power are NaN in the dataclass' object and null in the output
-    assert any(isinstance(x, float) and math.isnan(x) for x in figures["frf"]["H1"]["mag_db"])
+    # the model's FRF at 0 Hz (a double integrator: no finite magnitude) is NaN in the dataclass' object and null
+    # in the output
+    assert any(isinstance(x, float) and math.isnan(x) for x in figures["frf"]["model"]["mag_db"])
     assert printed == clikit.jsonable(figures)
 
 

@@ -11,10 +11,9 @@ from __future__ import annotations
 import time
 from typing import Any
 
+import numba  # noqa: F401  (a hard dependency, pyproject.toml: without it this module errors, it never skips)
 import numpy as np
 import pytest
-
-pytest.importorskip("numba")
 
 from replay import fastsim
 from replay.params import Params, apply_overrides

@@ -18,6 +18,7 @@ from replay.cli import main as replay_main
 from replay.estimate import estimate
 from replay.flight import GAP_FACTOR, FlightAnalysis, derive_velocity, flight_clock
 from replay.params import apply_overrides, load_profile
+from tests.reference import REPLAY_MATCH
 
 
 @pytest.mark.parametrize("rate", [200, 250, 500])
@@ -28,7 +29,7 @@ def test_a_flight_simulated_at_another_rate_replays_to_its_onboard_estimate(tmp_
     assert replay_main(["simulate", "exp3-cargo", "-o", str(out), "--set", f"loop.rate_hz={rate}",
                         "--duration", "3"]) == 0
     res = estimate(load(out), load_profile("paper"))
-    assert res.max_rel_deviation is not None and res.max_rel_deviation <= 1e-6
+    assert res.max_rel_deviation is not None and res.max_rel_deviation <= REPLAY_MATCH
     said = [w for w in res.warnings if "recorded at" in w]
     assert said and f"{rate} Hz" in said[0] and "1000 Hz" in said[0]  # which rate was used, and the profile's
 

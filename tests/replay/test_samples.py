@@ -12,6 +12,7 @@ from palletrone_logs.samples import default_flight, sample_dir
 from replay.estimate import estimate
 from replay.params import Params
 from replay.scenarios import SCENARIOS
+from tests.reference import REPLAY_MATCH
 
 SIM_FILES = sorted(p for p in sample_dir().iterdir() if p.suffix in (".mcap", ".bag", ".db3") and "lab-" not in p.name)
 
@@ -29,7 +30,7 @@ def test_every_scenario_has_a_small_sample() -> None:
 def test_sample_replays_to_its_onboard_estimates(path: Path, paper: Params) -> None:
     log = load(path)
     res = estimate(log, paper)
-    assert res.max_rel_deviation is not None and res.max_rel_deviation <= 1e-6
+    assert res.max_rel_deviation is not None and res.max_rel_deviation <= REPLAY_MATCH
     masses = np.unique(np.round(log["mass_truth"]["mass"], 6))
     expected = {7.635, 10.565} if path.name.startswith("ident") else ({10.565} if "exp3" in path.name else {7.635})
     assert set(masses.tolist()) == expected  # sample_logs/README.md: the true masses
@@ -49,4 +50,4 @@ def test_estimate_in_pieces_equals_one_piece(paper: Params, monkeypatch: pytest.
     scale = np.max(np.abs(whole.to_numpy(dtype=float)[:, 1:]), axis=0)
     np.testing.assert_array_less(np.max(np.abs((pieces.table - whole).to_numpy(dtype=float)[:, 1:]), axis=0),
                                  1e-9 * np.maximum(scale, 1.0))
-    assert pieces.max_rel_deviation is not None and pieces.max_rel_deviation <= 1e-6
+    assert pieces.max_rel_deviation is not None and pieces.max_rel_deviation <= REPLAY_MATCH
