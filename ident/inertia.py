@@ -9,7 +9,7 @@ residuals, shows anything but the actuators (:func:`contact_free`). The first ma
 no J, so a nominal J̄ far off — the lab's 0.002 kg·m² against ~0.46 — cannot hide every sample); then the mask and the
 fit are iterated. Truth streams are never read (they score the result, :mod:`ident.score`).
 
-The fit (:func:`_tensor_fit`) is of the whole symmetric tensor (the products of inertia an off-centre cargo brings)
+The fit (:class:`_Normal`) is of the whole symmetric tensor (the products of inertia an off-centre cargo brings)
 and the CoM height (which the static torques cannot give, only its x and y) when resolved, by least squares over the
 three axes' equations with block-bootstrap standard errors; the angular acceleration is a Savitzky–Golay derivative
 of the gyro (:func:`ident.mass.angular_acceleration`); the gyroscopic term uses the previous estimate. ``J_diag``
@@ -82,8 +82,10 @@ CONTACT_GUARD_S = 0.05
 """s: samples this close to a contact are not contact-free either."""
 START_FROM_FORCE = True
 MASK_ITERATIONS = 5
-"""The contact mask and the fit are iterated this often at most (stopping when the mask no longer changes): from a
+"""The contact mask and the fit are iterated this often at most (stopping when the mask has settled): from a
 nominal J̄ 10x too small or 1.5x too large, ident-excitation's J converges within 5 (measured)."""
+MASK_SETTLED = 1e-3
+"""The iteration stops when fewer than this fraction of the segment's samples changed side."""
 
 
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
@@ -107,30 +109,58 @@ def contact_free(s: FlightSignals, rows: slice, mass_kg: float, force: FloatArra
 
     ``force``, ``torque``: (N, 3) N, N·m body FRD, the actuators' force and torque about the CoM; ``alpha``: (N, 3)
     rad/s² body FRD; ``J``: (3,) or (3, 3) kg·m², the current inertia estimate (``None``: judge by the force alone,
-    which needs no J). Contact is where the force residual
-    ``m f - F_p`` (Eq. 1) or the torque residual ``J a + W x J W - T`` (Eq. 1, rotational) stands out of its segment
-    median by more than :data:`CONTACT_FORCE_N` / :data:`CONTACT_TORQUE_NM`, both low-passed zero-phase (a
+    which needs no J). Contact is where the force residual ``m f - F_p`` (Eq. 1) or the torque residual
+    ``J a + W x J W - T`` (Eq. 1, rotational) stands out of its segment median by more than :data:`CONTACT_FORCE_N`
+    / :data:`CONTACT_TORQUE_NM` (+ :data:`CONTACT_TORQUE_REL` of the inertial torque), both low-passed zero-phase (a
     post-flight tool can look ahead: no Q-filter lag marks the recovery after a release as contact), dilated by
     :data:`CONTACT_GUARD_S`."""
-    from scipy.signal import butter, sosfiltfilt
+    return _ContactMask(s, rows, mass_kg, force, torque, alpha).mask(J)
 
-    f, w = s.f_imu[rows], s.gyro[rows]
-    n = len(f)
-    if n < 16:
-        return np.zeros(n, dtype=bool)
-    sos = butter(2, min(CONTACT_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
-    h = sosfiltfilt(sos, mass_kg * f - force[rows], axis=0)  # Eq. (1)-(2): m f = F_p + H
-    busy = (np.abs(h - np.median(h, axis=0)) > CONTACT_FORCE_N).any(axis=1)
-    if J is not None:
-        Jm = np.diag(J) if J.ndim == 1 else J
-        inertial = sosfiltfilt(sos, alpha[rows] @ Jm.T, axis=0)
-        r = inertial + sosfiltfilt(sos, np.cross(w, w @ Jm.T) - torque[rows], axis=0)  # J a + W x J W = T + H_t
-        # a wrong J leaves (J - Ĵ) a in the residual: tolerated up to CONTACT_TORQUE_REL of the inertial torque, so
-        # the samples that carry the excitation are not thrown out for the estimate's own error (biasing it to Ĵ)
-        lim = CONTACT_TORQUE_NM + CONTACT_TORQUE_REL * np.abs(inertial)
-        busy |= (np.abs(r - np.median(r, axis=0)) > lim).any(axis=1)
-    out: NDArray[np.bool_] = ~_dilate(busy, round(CONTACT_GUARD_S / s.dt))
-    return out
+
+class _ContactMask:
+    """:func:`contact_free` for one segment, its J-independent parts filtered once (the mask is iterated with J):
+    the force test, the low-passed angular acceleration and actuator torque (the filter is linear: the inertial
+    torque's low-pass is ``lowpass(a) J^T``)."""
+
+    def __init__(self, s: FlightSignals, rows: slice, mass_kg: float, force: FloatArray, torque: FloatArray,
+                 alpha: FloatArray) -> None:
+        from scipy.signal import butter
+
+        self.w = s.gyro[rows]
+        self.n = len(self.w)
+        self.guard = round(CONTACT_GUARD_S / s.dt)
+        if self.n < 16:
+            return
+        self.sos = butter(2, min(CONTACT_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
+        h = self._lowpass(mass_kg * s.f_imu[rows] - force[rows])  # Eq. (1)-(2): m f = F_p + H
+        dev = np.abs(h - np.median(h, axis=0))
+        self.force_busy: NDArray[np.bool_] = np.asarray((dev > CONTACT_FORCE_N).any(axis=1))
+        del h, dev
+        self.alpha_lp = self._lowpass(alpha[rows])
+        self.torque_lp = self._lowpass(torque[rows])
+
+    def _lowpass(self, x: FloatArray) -> FloatArray:
+        from scipy.signal import sosfiltfilt
+
+        out: FloatArray = sosfiltfilt(self.sos, x, axis=0)
+        return out
+
+    def mask(self, J: FloatArray | None) -> NDArray[np.bool_]:
+        if self.n < 16:
+            return np.zeros(self.n, dtype=bool)
+        busy: NDArray[np.bool_] = np.array(self.force_busy)
+        if J is not None:
+            Jm = np.diag(J) if J.ndim == 1 else J
+            inertial = self.alpha_lp @ Jm.T
+            # J a + W x J W = T + H_t (Eq. 1): the human's torque, low-passed
+            r = inertial + self._lowpass(np.cross(self.w, self.w @ Jm.T)) - self.torque_lp
+            # a wrong J leaves (J - Ĵ) a in the residual: tolerated up to CONTACT_TORQUE_REL of the inertial torque,
+            # so the samples that carry the excitation are not thrown out for the estimate's own error (which
+            # would bias it to Ĵ)
+            lim = CONTACT_TORQUE_NM + CONTACT_TORQUE_REL * np.abs(inertial)
+            busy = busy | np.asarray((np.abs(r - np.median(r, axis=0)) > lim).any(axis=1))
+        out: NDArray[np.bool_] = ~_dilate(busy, self.guard)
+        return out
 
 
 def _dilate(mask: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
@@ -182,11 +212,12 @@ def _segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segm
     seg_rows = np.arange(a, b)
     previous: NDArray[np.bool_] | None = None
     start = START_FROM_FORCE
+    contact = _ContactMask(s, slice(a, b), mass_kg, force, torque, alpha)
     for _ in range(MASK_ITERATIONS):  # the contact mask needs J, the fit needs the mask: iterated
-        mask = contact_free(s, slice(a, b), mass_kg, force, torque, alpha, None if start else J0)
+        mask = contact.mask(None if start else J0)
         start = False
-        if previous is not None and np.array_equal(mask, previous):
-            break
+        if previous is not None and np.count_nonzero(mask != previous) <= MASK_SETTLED * len(mask):
+            break  # the mask has settled
         previous = mask
         idx = seg_rows[mask]
         idx = idx[(idx > win) & (idx < len(s.t_s) - win)]
@@ -199,8 +230,9 @@ def _segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segm
             break
         # bootstrap blocks of 0.5 s, shorter when the contact-free samples are few (at least 8 blocks)
         block = max(1, min(round(0.5 / s.dt), len(idx) // 8))
+        normal = _Normal(A, force[rows], block)  # the regressors' products: the same for both passes
         for _ in range(2):  # gyroscopic term W x J W with the current estimate
-            theta, std, cond = _tensor_fit(A, torque[rows], force[rows], s.gyro[rows], J0, block)
+            theta, std, cond = normal.fit(torque[rows], s.gyro[rows], J0)
             com_z = float(theta[6]) if np.isfinite(theta[6]) else None
             J_new = _matrix(theta)
             if np.isfinite(J_new).all() and (np.diag(J_new) > 0).all():
@@ -229,57 +261,69 @@ def _matrix(theta: FloatArray) -> FloatArray:
     return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
 
-def _tensor_fit(A: FloatArray, T: FloatArray, F: FloatArray, W: FloatArray, J: FloatArray, block: int,
-                draws: int = 200) -> tuple[FloatArray, FloatArray, float]:
-    """The inertia tensor and the CoM height from contact-free samples: ``theta`` (7,) = (J_xx, J_yy, J_zz, J_xy,
-    J_xz, J_yz kg·m², c_z m; c_z NaN when not resolved), its block-bootstrap standard errors (7,) and the condition
-    number of the normalised normal equations.
+# the three axes' regressor rows of Eq. (1) as maps from the base signals P = (a_x, a_y, a_z, F_x, F_y) to the
+# unknowns (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz, c_z): X_axis = P @ _ROWS[axis]
+_ROWS = np.zeros((3, 5, 7))
+_ROWS[0, 0, 0] = _ROWS[0, 1, 3] = _ROWS[0, 2, 4] = 1.0  # roll:  Jxx ax + Jxy ay + Jxz az - c_z F_y
+_ROWS[0, 4, 6] = -1.0
+_ROWS[1, 1, 1] = _ROWS[1, 0, 3] = _ROWS[1, 2, 5] = _ROWS[1, 3, 6] = 1.0  # pitch: Jyy ay + Jxy ax + Jyz az + c_z F_x
+_ROWS[2, 2, 2] = _ROWS[2, 0, 4] = _ROWS[2, 1, 5] = 1.0  # yaw:   Jzz az + Jxz ax + Jyz ay
+
+
+class _Normal:
+    """The inertia tensor and the CoM height from contact-free samples, by least squares over the three axes'
+    equations with block-bootstrap standard errors.
 
     Eq. (1), rotational, with the torque about the CoM of Eq. (2) whose CoM x, y are known (static torques) and height
-    c_z is not: ``J a + W x J W = T + c_z (F_y, -F_x, 0)``. ``A``: (N, 3) rad/s², ``T``: (N, 3) N·m about the
-    assumed CoM, ``F``: (N, 3) N the actuators' force, ``W``: (N, 3) rad/s, all body FRD; ``J``: (3, 3) kg·m², the
-    estimate the gyroscopic term uses. An off-centre cargo gives the tensor products of inertia (J_xz ~0.05 kg·m² on
-    ident-excitation) that a diagonal fit reads into its diagonal (-8 % on J_zz, measured); a cargo on the top
-    surface raises the CoM by several cm, biasing J_xx, J_yy by ~10 % when ignored. c_z is kept only when resolved
-    to better than 5 cm; else the fit is made without it (it then stays 0)."""
-    y = T - np.cross(W, W @ J.T)
-    ax, ay, az = A[:, 0], A[:, 1], A[:, 2]
-    zero = np.zeros_like(ax)
-    rows = (np.column_stack([ax, zero, zero, ay, az, zero, -F[:, 1]]),  # roll:  Jxx ax + Jxy ay + Jxz az - c_z F_y
-            np.column_stack([zero, ay, zero, ax, zero, az, F[:, 0]]),  # pitch: Jyy ay + Jxy ax + Jyz az + c_z F_x
-            np.column_stack([zero, zero, az, zero, ax, ay, zero]))  # yaw:   Jzz az + Jxz ax + Jyz ay
-    n = len(A)
-    nb = n // block
-    G, r = np.zeros((7, 7)), np.zeros(7)
-    Gb, rb = np.zeros((nb, 7, 7)), np.zeros((nb, 7))
-    for k, X in enumerate(rows):  # the normal equations, whole and per block, without stacking the three axes
-        G += X.T @ X
-        r += X.T @ y[:, k]
-        Xb = X[: nb * block].reshape(nb, block, 7)
-        Gb += np.einsum("bki,bkj->bij", Xb, Xb)
-        rb += np.einsum("bki,bk->bi", Xb, y[: nb * block, k].reshape(nb, block))
-    picks = np.random.default_rng(0).integers(0, nb, (draws, nb))  # deterministic report
+    c_z is not: ``J a + W x J W = T + c_z (F_y, -F_x, 0)``. ``A``: (N, 3) rad/s², ``F``: (N, 3) N the actuators'
+    force, body FRD. An off-centre cargo gives the tensor products of inertia (J_xz ~0.05 kg·m² on ident-excitation)
+    that a diagonal fit reads into its diagonal (-8 % on J_zz, measured); a cargo on the top surface raises the CoM by
+    several cm, biasing J_xx, J_yy by ~10 % when ignored. The normal equations are built from the products of the
+    five base signals (whole and per block), never from stacked copies of the regressors."""
 
-    def solve(cols: list[int]) -> tuple[FloatArray, FloatArray, float]:
-        g = G[np.ix_(cols, cols)]
-        scale = np.sqrt(np.maximum(np.diag(g), 1e-30))
-        c = float(np.linalg.cond(g / np.outer(scale, scale)))
-        theta = np.full(7, np.nan)
-        std = np.full(7, np.nan)
-        if not np.isfinite(c) or c > 1e12:
+    def __init__(self, A: FloatArray, F: FloatArray, block: int, draws: int = 200) -> None:
+        self.P = np.column_stack([A, F[:, :2]])  # (N, 5)
+        n = len(self.P)
+        self.block, self.nb = block, n // block
+        Pb = self.P[: self.nb * block].reshape(self.nb, block, 5)
+        self.S = self.P.T @ self.P
+        self.Sb = np.einsum("bki,bkj->bij", Pb, Pb)  # (nb, 5, 5)
+        self.G = np.einsum("aic,ij,ajd->cd", _ROWS, self.S, _ROWS)
+        self.Gb = np.einsum("aic,bij,ajd->bcd", _ROWS, self.Sb, _ROWS)  # (nb, 7, 7)
+        self.picks = np.random.default_rng(0).integers(0, self.nb, (draws, self.nb))  # deterministic report
+
+    def fit(self, T: FloatArray, W: FloatArray, J: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+        """``theta`` (7,) = (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz kg·m², c_z m; c_z NaN when not resolved to better
+        than 5 cm: then fitted without it), its standard errors (7,) and the condition number of the normalised
+        normal equations. ``T``: (N, 3) N·m about the assumed CoM, ``W``: (N, 3) rad/s, body FRD; ``J``: (3, 3)
+        kg·m², the estimate the gyroscopic term uses."""
+        y = T - np.cross(W, W @ J.T)
+        R = self.P.T @ y  # (5, 3)
+        Rb = np.einsum("bki,bka->bia", self.P[: self.nb * self.block].reshape(self.nb, self.block, 5),
+                       y[: self.nb * self.block].reshape(self.nb, self.block, 3))
+        r = np.einsum("aic,ia->c", _ROWS, R)
+        rb = np.einsum("aic,bia->bc", _ROWS, Rb)
+
+        def solve(cols: list[int]) -> tuple[FloatArray, FloatArray, float]:
+            g = self.G[np.ix_(cols, cols)]
+            scale = np.sqrt(np.maximum(np.diag(g), 1e-30))
+            c = float(np.linalg.cond(g / np.outer(scale, scale)))
+            theta = np.full(7, np.nan)
+            std = np.full(7, np.nan)
+            if not np.isfinite(c) or c > 1e12:
+                return theta, std, c
+            theta[cols] = np.linalg.solve(g, r[cols])
+            gs = self.Gb[:, cols][:, :, cols][self.picks].sum(axis=1)
+            rs = rb[:, cols][self.picks].sum(axis=1)
+            with np.errstate(all="ignore"):
+                est = np.linalg.solve(gs + 1e-12 * np.eye(len(cols)), rs[..., None])[..., 0]
+            std[cols] = np.std(est, axis=0)
             return theta, std, c
-        theta[cols] = np.linalg.solve(g, r[cols])
-        gs = Gb[:, cols][:, :, cols][picks].sum(axis=1)
-        rs = rb[:, cols][picks].sum(axis=1)
-        with np.errstate(all="ignore"):
-            est = np.linalg.solve(gs + 1e-12 * np.eye(len(cols)), rs[..., None])[..., 0]
-        std[cols] = np.std(est, axis=0)
-        return theta, std, c
 
-    theta, std, c = solve(list(range(7)))
-    if not (np.isfinite(theta[6]) and std[6] < 0.05):  # c_z not resolved: the tensor alone
-        theta, std, c = solve(list(range(6)))
-    return theta, std, c
+        theta, std, c = solve(list(range(7)))
+        if not (np.isfinite(theta[6]) and std[6] < 0.05):  # c_z not resolved: the tensor alone
+            theta, std, c = solve(list(range(6)))
+        return theta, std, c
 
 
 def flight_inertia(flight: FlightAnalysis, segment: int) -> InertiaResult:
