@@ -21,10 +21,11 @@ equations ``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a s
 its SNR); otherwise its value is reported as ``None``, never as a number.
 
 Measured (truth removed, nominal profile, ident-excitation's excitation; error against the simulated plant's own
-tensor, :mod:`replay.plant`): the sample flight -1.6 / -3.9 / +1.3 % and with its cargo -0.6 / -1.8 / +0.2 %; plants
-30 % heavier or 25 % lighter with J ±25-35 % off the nominal at 1000 / 500 / 200 Hz within 1.6 % (one cargo segment:
-J_xx +7 %); the lab profile's flight (200 Hz, J̄ = 0.002) within 0.6 % before the cargo, but +16 % on J_xx, J_yy
-with it (its CoM height fitted at -3.3 cm against -7.1; tests/ident/test_recovery.py keeps it as a known failure).
+tensor, :mod:`replay.plant`): the sample flight -1.6 / -3.8 / +1.4 % and with its cargo -0.6 / -1.3 / +0.2 % (its
+products of inertia within 0.001 kg·m², its CoM height -7.3 cm against -6.9); plants 30 % heavier or 25 % lighter
+with J 25-35 % off the nominal, at 1000 / 500 / 200 Hz, within 1.9 %; the lab profile's flight (200 Hz, J̄ = 0.002)
+within 0.9 % (``tests/ident/test_recovery.py``). Without the static torque per axis the lab's cargo segment came out
++16 % on J_xx, J_yy (its CoM's x 3 mm off against ~100 N of thrust).
 """
 
 from __future__ import annotations
@@ -261,13 +262,17 @@ def _matrix(theta: FloatArray) -> FloatArray:
     return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
 
 
-# the three axes' regressor rows of Eq. (1) as maps from the base signals P = (a_x, a_y, a_z, F_x, F_y) to the
-# unknowns (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz, c_z): X_axis = P @ _ROWS[axis]
-_ROWS = np.zeros((3, 5, 7))
-_ROWS[0, 0, 0] = _ROWS[0, 1, 3] = _ROWS[0, 2, 4] = 1.0  # roll:  Jxx ax + Jxy ay + Jxz az - c_z F_y
+# the three axes' regressor rows of Eq. (1) as maps from the base signals P = (a_x, a_y, a_z, F_x, F_y, 1) to the
+# unknowns (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz, c_z, b_x, b_y, b_z): X_axis = P @ _ROWS[axis]; b is a static torque
+# per axis (what an error of the CoM's x, y, a few mm against the ~100 N of thrust, leaves in T)
+_ROWS = np.zeros((3, 6, 10))
+_ROWS[0, 0, 0] = _ROWS[0, 1, 3] = _ROWS[0, 2, 4] = 1.0  # roll:  Jxx ax + Jxy ay + Jxz az - c_z F_y + b_x
 _ROWS[0, 4, 6] = -1.0
-_ROWS[1, 1, 1] = _ROWS[1, 0, 3] = _ROWS[1, 2, 5] = _ROWS[1, 3, 6] = 1.0  # pitch: Jyy ay + Jxy ax + Jyz az + c_z F_x
-_ROWS[2, 2, 2] = _ROWS[2, 0, 4] = _ROWS[2, 1, 5] = 1.0  # yaw:   Jzz az + Jxz ax + Jyz ay
+# pitch: Jyy ay + Jxy ax + Jyz az + c_z F_x + b_y
+_ROWS[1, 1, 1] = _ROWS[1, 0, 3] = _ROWS[1, 2, 5] = _ROWS[1, 3, 6] = 1.0
+_ROWS[2, 2, 2] = _ROWS[2, 0, 4] = _ROWS[2, 1, 5] = 1.0  # yaw:   Jzz az + Jxz ax + Jyz ay + b_z
+_ROWS[0, 5, 7] = _ROWS[1, 5, 8] = _ROWS[2, 5, 9] = 1.0
+_NO_CZ = [0, 1, 2, 3, 4, 5, 7, 8, 9]
 
 
 class _Normal:
@@ -279,17 +284,18 @@ class _Normal:
     force, body FRD. An off-centre cargo gives the tensor products of inertia (J_xz ~0.05 kg·m² on ident-excitation)
     that a diagonal fit reads into its diagonal (-8 % on J_zz, measured); a cargo on the top surface raises the CoM by
     several cm, biasing J_xx, J_yy by ~10 % when ignored. The normal equations are built from the products of the
-    five base signals (whole and per block), never from stacked copies of the regressors."""
+    six base signals (whole and per block), never from stacked copies of the regressors; a static torque per axis is
+    fitted beside (an error of the CoM's x, y of a few mm against the thrust would otherwise bias J)."""
 
     def __init__(self, A: FloatArray, F: FloatArray, block: int, draws: int = 200) -> None:
-        self.P = np.column_stack([A, F[:, :2]])  # (N, 5)
+        self.P = np.column_stack([A, F[:, :2], np.ones(len(A))])  # (N, 6)
         n = len(self.P)
         self.block, self.nb = block, n // block
-        Pb = self.P[: self.nb * block].reshape(self.nb, block, 5)
+        Pb = self.P[: self.nb * block].reshape(self.nb, block, 6)
         self.S = self.P.T @ self.P
-        self.Sb = np.einsum("bki,bkj->bij", Pb, Pb)  # (nb, 5, 5)
+        self.Sb = np.einsum("bki,bkj->bij", Pb, Pb)  # (nb, 6, 6)
         self.G = np.einsum("aic,ij,ajd->cd", _ROWS, self.S, _ROWS)
-        self.Gb = np.einsum("aic,bij,ajd->bcd", _ROWS, self.Sb, _ROWS)  # (nb, 7, 7)
+        self.Gb = np.einsum("aic,bij,ajd->bcd", _ROWS, self.Sb, _ROWS)  # (nb, 10, 10)
         self.picks = np.random.default_rng(0).integers(0, self.nb, (draws, self.nb))  # deterministic report
 
     def fit(self, T: FloatArray, W: FloatArray, J: FloatArray) -> tuple[FloatArray, FloatArray, float]:
@@ -298,8 +304,8 @@ class _Normal:
         normal equations. ``T``: (N, 3) N·m about the assumed CoM, ``W``: (N, 3) rad/s, body FRD; ``J``: (3, 3)
         kg·m², the estimate the gyroscopic term uses."""
         y = T - np.cross(W, W @ J.T)
-        R = self.P.T @ y  # (5, 3)
-        Rb = np.einsum("bki,bka->bia", self.P[: self.nb * self.block].reshape(self.nb, self.block, 5),
+        R = self.P.T @ y  # (6, 3)
+        Rb = np.einsum("bki,bka->bia", self.P[: self.nb * self.block].reshape(self.nb, self.block, 6),
                        y[: self.nb * self.block].reshape(self.nb, self.block, 3))
         r = np.einsum("aic,ia->c", _ROWS, R)
         rb = np.einsum("aic,bia->bc", _ROWS, Rb)
@@ -308,8 +314,8 @@ class _Normal:
             g = self.G[np.ix_(cols, cols)]
             scale = np.sqrt(np.maximum(np.diag(g), 1e-30))
             c = float(np.linalg.cond(g / np.outer(scale, scale)))
-            theta = np.full(7, np.nan)
-            std = np.full(7, np.nan)
+            theta = np.full(10, np.nan)
+            std = np.full(10, np.nan)
             if not np.isfinite(c) or c > 1e12:
                 return theta, std, c
             theta[cols] = np.linalg.solve(g, r[cols])
@@ -320,10 +326,10 @@ class _Normal:
             std[cols] = np.std(est, axis=0)
             return theta, std, c
 
-        theta, std, c = solve(list(range(7)))
-        if not (np.isfinite(theta[6]) and std[6] < 0.05):  # c_z not resolved: the tensor alone
-            theta, std, c = solve(list(range(6)))
-        return theta, std, c
+        theta, std, c = solve(list(range(10)))
+        if not (np.isfinite(theta[6]) and std[6] < 0.05):  # c_z not resolved: the tensor (and offsets) alone
+            theta, std, c = solve(_NO_CZ)
+        return theta[:7], std[:7], c
 
 
 def flight_inertia(flight: FlightAnalysis, segment: int) -> InertiaResult:
