@@ -162,7 +162,7 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
     for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
         if np.isfinite(seg.mass_kg):
             extra[a:b] = (seg.mass_kg - m_bar) * sig.f_imu[a:b]
-    wrench[:, :3] += _q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)
+    wrench[:, :3] += q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)
     del extra
     # the handle vector ᴮp_h - ᴮp_c per segment: the nominal one, shifted by the segment's identified CoM offset
     base_vec = np.asarray(flight.params.nominal.handle_vector, dtype=float)
@@ -191,7 +191,7 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
     return EventTimeline(contacts, cargo, dist)
 
 
-def _q_filtered(f_imu: FloatArray, flight: FlightAnalysis) -> FloatArray:
+def q_filtered(f_imu: FloatArray, flight: FlightAnalysis) -> FloatArray:
     """A force ``f_imu`` (N, 3) body FRD through the translational DOB's Q_t (horizontal for x, y; vertical for z),
     discretized at the flight's rate: what the DOB's E_f contains of it (Eq. 7)."""
     from scipy.signal import lfilter

@@ -21,8 +21,8 @@ equations ``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a s
 its SNR); otherwise its value is reported as ``None``, never as a number.
 
 Measured (truth removed, nominal profile, ident-excitation's excitation; error against the simulated plant's own
-tensor, :mod:`replay.plant`): the sample flight -1.6 / -3.8 / +1.4 % and with its cargo -0.6 / -1.3 / +0.2 % (its
-products of inertia within 0.001 kg·m², its CoM height -7.3 cm against -6.9); plants 30 % heavier or 25 % lighter
+tensor, :mod:`replay.plant`): the sample flight -0.1 / -0.6 / +0.9 % and with its cargo -0.1 / 0.0 / +0.3 % (its
+products of inertia within 0.0002 kg·m², its CoM height -6.92 cm against -6.93); plants 30 % heavier or 25 % lighter
 with J 25-35 % off the nominal, at 1000 / 500 / 200 Hz, within 1.9 %; the lab profile's flight (200 Hz, J̄ = 0.002)
 within 0.9 % (``tests/ident/test_recovery.py``). Without the static torque per axis the lab's cargo segment came out
 +16 % on J_xx, J_yy (its CoM's x 3 mm off against ~100 N of thrust).

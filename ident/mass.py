@@ -88,18 +88,26 @@ def _signals(flight: FlightAnalysis) -> FlightSignals:
 
 
 def actuator_wrench(log: FlightLog, params: Params, s: FlightSignals) -> FloatArray | None:
-    """The wrench (N, 6) N, N·m body FRD the logged actuators (thrust, servo angle) produce, held on the IMU stamps,
+    """The wrench (N, 6) N, N·m body FRD the logged actuators (thrust, servo angle) produce, on the IMU stamps,
     or ``None`` without them; once per flight (the handle arm and the inertia both use it)."""
     def compute() -> FloatArray | None:
         if "actuators" not in log or not log["actuators"].has("thrust_1", "servo_1"):
             return None
         from replay.blocks.allocation import Allocator
-        from replay.estimate import hold
 
         act = log["actuators"]
         w = Allocator.from_geometry(params.vehicle.rotors).forward(
             act.columns(*(f"thrust_{i}" for i in range(1, 5))), act.columns(*(f"servo_{i}" for i in range(1, 5))))
-        out: FloatArray = hold(np.asarray(act.t_ns), w, s.t_ns)
+        # measured states of continuous dynamics (the motors' and servos' lags): interpolated linearly between
+        # their samples, not held (held at 200 Hz on a 1 kHz IMU, a thrust ramp lags by half a sample, ~0.1 N on
+        # the sample flights' vertical pushes)
+        src = np.asarray(act.t_ns)
+        if src.shape == s.t_ns.shape and np.array_equal(src, s.t_ns):
+            out: FloatArray = np.asarray(w, dtype=float)
+        else:
+            x = (src - src[0]).astype(float)
+            xi = (s.t_ns - src[0]).astype(float)
+            out = np.column_stack([np.interp(xi, x, w[:, k]) for k in range(w.shape[1])])
         out.flags.writeable = False  # shared
         return out
 
@@ -529,8 +537,8 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
     measured ``actuators`` when logged (else the applied command; both sides then carry the same motor lag).
     Post-flight, so no Q filter: both are low-passed zero-phase at :data:`ARM_LOWPASS_HZ` with their medians removed,
     and the torque is fitted on ``H_z`` and ``H_x`` over the vertical pushes (> :data:`ARM_PUSH_N`; at least 0.5 s of
-    them). Measured against the truth's own fit (:func:`ident.score.truth_handle_arm`): 0.552 / 0.550 m (exp1-4dof),
-    0.523 / 0.550 (exp3-cargo, whose J is not identifiable: J̄ used), 0.556 / 0.536 (ident-excitation); plants with
+    them). Measured against the truth's own fit (:func:`ident.score.truth_handle_arm`): 0.553 / 0.550 m (exp1-4dof),
+    0.523 / 0.550 (exp3-cargo, whose J is not identifiable: J̄ used), 0.546 / 0.536 (ident-excitation); plants with
     the arm 30 % longer or shorter than the nominal, at 1000 / 500 / 200 Hz, within 3.2 %. The e_t,y route it
     replaces gave 0.559, 0.524, 0.578 on the sample flights (its torque is the command's, the force the actuators').
     Without a vertical push the arm is not identifiable (``None``), never the profile's echoed; truth is never read

@@ -16,6 +16,8 @@ name               what                                                         
 ``ukf``            6-DoF UKF [p, v, attitude, ω, F_e, τ_e] on IMU + pose                               + pose
 ``ukf-dm``         the UKF augmented with Δm (cargo weight apart from the handle force)                + pose
 ``momentum``       momentum-based observer (Tomić et al.)                                             + pose, velocity
+``dob-id``         post-flight: the DOB with each mass segment's identified mass (fz: force channel)   imu, wrench
+``zero-phase``     post-flight: the residual with the identified mass and J, zero-phase low-passed     imu, wrench
 =================  =================================================================================  ================
 
 "wrench" = ``wrench_cmd`` or ``actuators`` (the applied wrench, ``replay.estimate.applied_wrench``). Fast engines by
@@ -31,6 +33,7 @@ from .base import HUMAN_CHANNELS, EstimatorError, EstimatorOutput, FlightInputs
 from .dob import dob_estimate
 from .kf import kf_estimate
 from .momentum import momentum_estimate
+from .postflight import dob_id_estimate, zero_phase_estimate
 from .ukf import ukf_estimate
 
 __all__ = ["DEFAULT_ESTIMATORS", "ESTIMATORS", "HUMAN_CHANNELS", "EstimatorError", "EstimatorOutput",
@@ -47,6 +50,8 @@ ESTIMATORS: dict[str, Runner] = {
     "ukf": lambda inp, engine: ukf_estimate(inp, False, engine or "numba", name="ukf"),
     "ukf-dm": lambda inp, engine: ukf_estimate(inp, True, engine or "numba", name="ukf-dm"),
     "momentum": lambda inp, engine: momentum_estimate(inp, engine or "numba", name="momentum"),
+    "dob-id": lambda inp, engine: dob_id_estimate(inp),
+    "zero-phase": lambda inp, engine: zero_phase_estimate(inp),
 }
 DEFAULT_ESTIMATORS = ("dob", "kf", "ukf", "momentum")
 

@@ -28,11 +28,10 @@ def test_inertia_recovered_with_excitation() -> None:
     log = load(sample_path("ident-excitation.mcap"))
     res = _inertia(log, 0)
     assert res.identifiable == [True, True, True]
-    # contact-free samples only (truth is never read): measured -1.6 %, -3.8 %, +1.4 % (J_yy carries the CoM height
-    # fitted with it, -1.4 cm against 0); bound 2.5x the worst
-    assert res.J_diag == pytest.approx([J_VEHICLE] * 3, rel=0.10)
-    assert all(s is not None and s < 0.07 for s in res.J_std)  # measured 0.008, 0.056, 0.012
-    assert res.J_products == pytest.approx([0.0, 0.0, 0.0], abs=0.01)  # a diagonal vehicle; measured <= 0.002
+    # contact-free samples only (truth is never read): measured -0.1 %, -0.6 %, +0.9 %; bound ~3x the worst
+    assert res.J_diag == pytest.approx([J_VEHICLE] * 3, rel=0.03)
+    assert all(s is not None and s < 0.07 for s in res.J_std)  # measured 0.002, 0.061, 0.011
+    assert res.J_products == pytest.approx([0.0, 0.0, 0.0], abs=0.002)  # a diagonal vehicle; measured <= 0.0006
     assert "contact-free" in res.torque_source and res.fit_s >= 1.0
 
 
@@ -50,13 +49,13 @@ def test_inertia_with_cargo_and_the_com_height() -> None:
     J_true = np.diag(J_full)  # ~(0.596, 0.612, 0.485)
     res = _inertia(load(sample_path("ident-excitation.mcap")), 1)
     assert res.identifiable == [True, True, True]
-    # from 2.2 s of contact-free samples: measured -0.6 %, -1.3 %, +0.2 %; bound ~3x the worst
-    assert res.J_diag == pytest.approx(J_true, rel=0.04)
-    # the cargo's products of inertia (J_xy, J_xz, J_yz) ~(-0.011, 0.053, 0.026); measured -0.011, 0.053, 0.026
-    assert res.J_products == pytest.approx([J_full[0, 1], J_full[0, 2], J_full[1, 2]], abs=0.003)
-    assert res.com_z_m == pytest.approx(c[2], abs=0.01)  # -6.9 cm; measured -7.3 cm
+    # from 2.4 s of contact-free samples: measured -0.1 %, 0.0 %, +0.3 %; bound ~3x the worst
+    assert res.J_diag == pytest.approx(J_true, rel=0.01)
+    # the cargo's products of inertia (J_xy, J_xz, J_yz) ~(-0.0106, 0.0529, 0.0265); measured within 0.0002
+    assert res.J_products == pytest.approx([J_full[0, 1], J_full[0, 2], J_full[1, 2]], abs=0.001)
+    assert res.com_z_m == pytest.approx(c[2], abs=0.003)  # -6.93 cm; measured -6.92 cm
     bare = _inertia(load(sample_path("ident-excitation.mcap")), 0)
-    assert bare.com_z_m == pytest.approx(0.0, abs=0.03)  # measured -1.4 cm
+    assert bare.com_z_m == pytest.approx(0.0, abs=0.006)  # measured -0.19 cm
 
 
 def test_inertia_not_identifiable_without_excitation() -> None:

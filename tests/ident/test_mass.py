@@ -66,11 +66,11 @@ def test_cargo_event_on_other_noise_draws(seed: int) -> None:
     assert [s.mass_kg for s in res.segments] == pytest.approx([7.635, 10.565], rel=0.01)
 
 
-# (flight, bound on |identified - truth| m): measured errors 0.0019 (exp1-4dof), 0.027 (exp3-cargo: its cargo raises
-# the CoM 6.9 cm and its J is not identifiable, so the nominal J and a CoM height of 0 stay in the fit), 0.020
+# (flight, bound on |identified - truth| m): measured errors 0.0032 (exp1-4dof), 0.027 (exp3-cargo: its cargo raises
+# the CoM 6.9 cm and its J is not identifiable, so the nominal J and a CoM height of 0 stay in the fit), 0.010
 # (ident-excitation, against the truth's fit over both segments, 0.550 and 0.522 m); bounds ~2.5x those
-@pytest.mark.parametrize(("name", "bound"), [("exp1-4dof.mcap", 0.005), ("exp3-cargo.mcap", 0.07),
-                                             ("ident-excitation.mcap", 0.05)])
+@pytest.mark.parametrize(("name", "bound"), [("exp1-4dof.mcap", 0.008), ("exp3-cargo.mcap", 0.07),
+                                             ("ident-excitation.mcap", 0.025)])
 def test_handle_arm(name: str, bound: float) -> None:
     """x_h - x_c from the flight's own signals only (the pitch torque the actuators leave unexplained against the
     human force the identified mass leaves unexplained, Eq. 1-2), judged against the truth's own fit

@@ -76,8 +76,9 @@ def test_replay_and_estimators_are_the_same_without_truth() -> None:
     log = load(sample_path("exp3-cargo.mcap"))
     with_t, without = FlightAnalysis(log, PAPER), FlightAnalysis(_without_truth(log), PAPER)
     assert with_t.replay.table.equals(without.replay.table)
-    a = compare_flight(with_t, None, ignore_quality=True)
-    b = compare_flight(without, None, ignore_quality=True)
+    names = ("dob", "kf", "ukf", "momentum", "dob-id", "zero-phase")
+    a = compare_flight(with_t, None, names, ignore_quality=True)
+    b = compare_flight(without, None, names, ignore_quality=True)
     est_cols = [c for c in a.series.columns if not c.startswith("truth_")]
     assert len(est_cols) > 5 and not any(c.startswith("truth_") for c in b.series.columns)
     np.testing.assert_array_equal(a.series[est_cols].to_numpy(), b.series[est_cols].to_numpy())

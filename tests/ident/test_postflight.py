@@ -1,0 +1,99 @@
+"""Post-flight estimates of the human wrench (issue 15, first slice): ``dob-id`` and ``zero-phase`` in ``compare``.
+
+Reference figures are the comparison's own RMSE against the simulated flights' ``human_wrench_truth`` (the scorer;
+the estimators never read it), measured on the sample flights (sample_logs/README.md for what each flight does).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from ident.compare import compare_flight
+from ident.estimators.postflight import CUTOFF_HZ, noise_cutoff_hz
+from palletrone_logs import load
+from palletrone_logs.samples import sample_path
+from replay.params import load_profile
+
+PAPER = load_profile("paper")
+FORCES = ("fx", "fy", "fz")
+
+
+@pytest.fixture(scope="module")
+def reports() -> dict[str, Any]:
+    out = {}
+    for name in ("exp3-cargo.mcap", "ident-excitation.mcap", "exp1-4dof.mcap", "wind-gust.mcap"):
+        out[name] = compare_flight(load(sample_path(name)), PAPER, ("dob", "dob-id", "zero-phase"))
+    return out
+
+
+def _rmse(rep: Any, est: str) -> dict[str, float]:
+    e = rep.report["estimators"][est]
+    assert not e.get("error"), e
+    return {**e["rmse_N"], "tz": e["rmse_Nm"]["tz"]}
+
+
+# (flight, the least improvement of zero-phase over the on-board DOB per force channel): measured 84 / 81 / 78 %
+# (exp3-cargo, cargo from the start) and 99 / 99 / 99 % (ident-excitation, cargo loaded at 6 s)
+@pytest.mark.parametrize("name", ["exp3-cargo.mcap", "ident-excitation.mcap"])
+def test_zero_phase_beats_the_dob_by_60_percent_with_cargo(reports: dict[str, Any], name: str) -> None:
+    dob, zp = _rmse(reports[name], "dob"), _rmse(reports[name], "zero-phase")
+    for c in FORCES:
+        assert zp[c] <= 0.4 * dob[c], (c, zp[c], dob[c])
+
+
+def test_dob_id_takes_the_cargo_out_of_the_push(reports: dict[str, Any]) -> None:
+    # the causal DOB with the identified mass: measured on exp3-cargo 0.453 / 0.302 / 0.304 N against the DOB's
+    # 0.979 / 0.587 / 0.559 (-54 / -49 / -46 %; the DOB's own lag stays), on ident-excitation fz 1.94 against 4.49
+    dob, di = _rmse(reports["exp3-cargo.mcap"], "dob"), _rmse(reports["exp3-cargo.mcap"], "dob-id")
+    assert all(di[c] <= 0.6 * dob[c] for c in FORCES), (di, dob)
+    dob, di = _rmse(reports["ident-excitation.mcap"], "dob"), _rmse(reports["ident-excitation.mcap"], "dob-id")
+    assert di["fz"] <= 0.6 * dob["fz"] and di["fx"] <= dob["fx"]
+
+
+@pytest.mark.parametrize("name", ["exp1-4dof.mcap", "wind-gust.mcap"])
+def test_no_worse_without_cargo(reports: dict[str, Any], name: str) -> None:
+    dob = _rmse(reports[name], "dob")
+    # dob-id: without cargo the identified mass is the nominal's to ~0.02 kg and f_z stays Eq. (8)'s: measured equal
+    di = _rmse(reports[name], "dob-id")
+    assert all(di[c] <= dob[c] * 1.01 + 1e-3 for c in (*FORCES, "tz")), (di, dob)
+    # zero-phase: measured 0.047 / 0.047 / 0.032 N (exp1-4dof, DOB 1.29 / 1.00 / 1.82); on wind-gust the gust at the
+    # CoM is read as an input by both (4.45 against 4.69 N on fx), and fz 0.008 against the DOB's 0.005
+    zp = _rmse(reports[name], "zero-phase")
+    assert all(zp[c] <= dob[c] + 0.01 for c in (*FORCES, "tz")), (zp, dob)
+
+
+def test_zero_phase_recovers_a_known_push_with_a_cargo_event(reports: dict[str, Any]) -> None:
+    """ident-excitation: vertical pushes of 12 N, roll and yaw twists, 2.93 kg loaded at 6 s; the estimate against
+    the truth outside the filter's flagged start-up: measured 0.012 / 0.010 / 0.055 N, 0.010 N·m."""
+    res = reports["ident-excitation.mcap"]
+    df = res.series
+    keep = res.outputs["zero-phase"].extra["edge"] == 0
+    assert keep.sum() < len(keep) and not keep[0] and not keep[-1]  # both ends flagged
+    for c, bound in (("fx", 0.1), ("fy", 0.1), ("fz", 0.1), ("tz", 0.05)):
+        err = df[f"zero-phase_{c}"].to_numpy()[keep] - df[f"truth_{c}"].to_numpy()[keep]
+        assert float(np.sqrt(np.mean(err**2))) < bound, c
+
+
+@pytest.mark.parametrize("name", ["exp3-cargo.mcap", "exp1-4dof.mcap"])
+def test_zero_phase_has_no_lag(reports: dict[str, Any], name: str) -> None:
+    # the DOB lags 57-150 ms; the forward-backward filter measured within 3 ms (the lag estimate's resolution)
+    lags = reports[name].report["estimators"]["zero-phase"]["lag_s"]
+    assert all(v is None or abs(v) <= 0.004 for v in lags.values()), lags
+    assert all(v is None or v > 0.05 for v in reports[name].report["estimators"]["dob"]["lag_s"].values())
+
+
+def test_the_cut_off_follows_the_flight_noise() -> None:
+    rng = np.random.default_rng(3)
+    fs, n = 1000.0, 20_000
+    t = np.arange(n) / fs
+    push = 10.0 * np.sin(2 * np.pi * 1.5 * t)[:, None]  # a 1.5 Hz push, 10 N
+    fc = noise_cutoff_hz(push + rng.normal(0.0, 0.5, (n, 1)), fs)
+    assert 1.5 <= fc <= CUTOFF_HZ[1]  # the push passes
+    assert noise_cutoff_hz(rng.normal(0.0, 0.5, (n, 3)), fs) == CUTOFF_HZ[0]  # noise alone: the lowest cut-off
+    # a noisier flight gets a lower cut-off for the same push (its spectrum meets the floor sooner)
+    broad = np.cumsum(rng.normal(0.0, 1.0, (n, 1)), axis=0) * 0.02  # a push with power spread to higher frequencies
+    assert noise_cutoff_hz(broad + rng.normal(0.0, 2.0, (n, 1)), fs) < noise_cutoff_hz(
+        broad + rng.normal(0.0, 0.05, (n, 1)), fs)
