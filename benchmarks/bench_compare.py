@@ -20,6 +20,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_compare.py --markdown benchmarks/out/compare.md
     .venv/bin/python benchmarks/bench_compare.py --minutes 1 --repeat 1      # quicker
+    .venv/bin/python benchmarks/bench_compare.py --readme      # rewrite the README's bench-compare block
 """
 
 from __future__ import annotations
@@ -39,8 +40,9 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
 from ident.compare import compare_flight  # noqa: E402
-from ident.estimators import FlightInputs, momentum, ukf, warm_up  # noqa: E402  # noqa: E402
+from ident.estimators import FlightInputs, momentum, ukf, warm_up  # noqa: E402
 from ident.estimators import kf as kfm  # noqa: E402
 from palletrone_logs import FlightLog  # noqa: E402
 from replay.params import Params, load_profile  # noqa: E402
@@ -49,6 +51,8 @@ from replay.sim import simulate  # noqa: E402
 from replay.simlog import to_flight_log  # noqa: E402
 
 FOUR = ("dob", "kf", "ukf", "momentum")
+PACKAGES = ("palletrone_logs", "replay", "ident")  # what the benchmark exercises (the code fingerprint covers these)
+README_BLOCK = "bench-compare"
 
 
 def flight(params: Params, scenario: str, minutes: float, seed: int) -> FlightLog:
@@ -127,12 +131,14 @@ def log_window(log: FlightLog, t_end_ns: int) -> FlightLog:
 
 
 def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[float], cpu: list[float],
-             rep: dict[str, Any], refs: list[dict[str, Any]]) -> str:
+             rep: dict[str, Any], refs: list[dict[str, Any]], prov: Provenance) -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     med = statistics.median(times)
     lines = [
-        f"### Compare benchmark: {args.minutes:g} min at 1 kHz ({n:,} IMU samples), scenario `{args.scenario}` "
+        f"#### Compare benchmark: {args.minutes:g} min at 1 kHz ({n:,} IMU samples), scenario `{args.scenario}` "
         f"(paper profile, seed {args.seed}), medians of {args.repeat}",
+        "",
+        prov.line(),
         "",
         f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
         f"{load:.2f}. numba loops compiled or loaded from the cache in {compile_s:.2f} s before timing.",
@@ -141,7 +147,7 @@ def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[flo
         + ", ".join(f"{x:.2f}" for x in times) + " s; process CPU time, median "
         f"{statistics.median(cpu):.2f} s)",
         "",
-        "| estimator | own time | µs/sample |",
+        "| estimator | own time (the last run) | µs/sample |",
         "|---|---:|---:|",
     ]
     for name in FOUR:
@@ -149,8 +155,9 @@ def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[flo
         lines.append(f"| {name} | {e['seconds']:.2f} s | {e['us_per_sample']:.2f} |")
     lines += [
         "",
-        "**fast paths vs the references** (reference timed on the first window of the flight and scaled to the "
-        "whole flight by sample count)",
+        f"**fast paths vs the references** (fast path: the whole flight, median of {args.repeat}; reference: the "
+        "first window of the flight, median of "
+        f"{args.repeat} for the KF and 1 for the UKF and the observer, scaled to the whole flight by sample count)",
         "",
         "| estimator | fast µs/sample | reference | reference µs/sample (window) | reference scaled to the flight "
         "| speed-up | fast vs reference |",
@@ -173,7 +180,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="exp3-cargo", choices=sorted(SCENARIOS))
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    add_readme_option(ap)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
+    prov = Provenance.start(__file__, argv, PACKAGES)
     params = load_profile("paper")
     print(f"simulating {args.minutes:g} min ...", file=sys.stderr)
     log = flight(params, args.scenario, args.minutes, args.seed)
@@ -185,11 +195,14 @@ def main(argv: list[str] | None = None) -> int:
     cpu = list(CPU_TIMES)
     print("references ...", file=sys.stderr)
     refs = references(log, params, args)
-    text = markdown(args, len(log["imu"]), compile_s, times, cpu, res.report, refs)
+    prov.finish()
+    text = markdown(args, len(log["imu"]), compile_s, times, cpu, res.report, refs, prov)
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, text)
     return 0
 
 

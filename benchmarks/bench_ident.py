@@ -32,6 +32,7 @@ Usage::
     .venv/bin/python benchmarks/bench_ident.py --markdown benchmarks/out/ident.md
     .venv/bin/python benchmarks/bench_ident.py --profile            # where identify spends its time
     .venv/bin/python benchmarks/bench_ident.py --flights 4 --minutes 2 --repeat 1   # quicker
+    .venv/bin/python benchmarks/bench_ident.py --readme       # rewrite the README's bench-ident block
 """
 
 from __future__ import annotations
@@ -55,7 +56,12 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
+from benchmarks._common import Provenance, add_readme_option, file_note, write_readme  # noqa: E402
+
 PY = sys.executable
+PACKAGES = ("palletrone_logs", "replay", "ident")  # what the benchmark exercises (the code fingerprint covers these)
+README_BLOCK = "bench-ident"
+GENERATED: set[Path] = set()  # the flights this run wrote (the others were cached in --out-dir)
 
 CHILD = r"""
 import json, sys, time
@@ -102,6 +108,7 @@ def make_flights(args: argparse.Namespace) -> list[Path]:
             log = to_flight_log(result, params, name=args.scenario, aux_rate_hz=200)
             del result
             write(log, p, compress=True)
+            GENERATED.add(p)
         paths.append(p)
     return paths
 
@@ -182,24 +189,33 @@ def bench_batch(flights: list[Path], repeat: int, tmp: Path) -> list[dict[str, A
 
 
 def markdown(args: argparse.Namespace, flights: list[Path], ident: list[dict[str, Any]],
-             batch: list[dict[str, Any]]) -> str:
+             batch: list[dict[str, Any]], prov: Provenance) -> str:
     def med(rows: list[dict[str, Any]], key: str) -> float:
         return statistics.median(r[key] for r in rows)
 
     mb = flights[0].stat().st_size / 1e6
+    new = sum(f in GENERATED for f in flights)
+    written = ("all written by this run" if new == len(flights) else
+               f"{new} written by this run, the others cached" if new else
+               f"cached in `{args.out_dir}`, the first {file_note(flights[0], False).removeprefix('cached, ')}")
     lines = [
-        f"### Identification benchmark: {args.minutes:g} min at 1 kHz, scenario `{args.scenario}` (paper profile), "
+        f"#### Identification benchmark: {args.minutes:g} min at 1 kHz, scenario `{args.scenario}` (paper profile), "
         f"medians of {args.repeat}",
         "",
+        prov.line(),
+        "",
         f"Python {platform.python_version()}, {os.cpu_count()} CPUs. Flights: {60 * args.minutes * 1000:,.0f} IMU "
-        f"samples each, compressed MCAP of {mb:.0f} MB ({args.flights} flights, seeds 0-{args.flights - 1}). "
+        f"samples each, compressed MCAP of {mb:.0f} MB ({args.flights} flights, seeds 0-{args.flights - 1}, "
+        f"{written}). "
         f"BLAS threads: {os.environ.get('OPENBLAS_NUM_THREADS', 'default (one per CPU)')} in the measured processes"
         " (`batch --jobs 2` gives its workers one each).",
     ]
     if ident:
         lines += [
             "",
-            "**(a) one flight, fresh process** (target: identify <= 3 s)",
+            f"**(a) one flight (seed 0), "
+            f"{'in each of ' + str(len(ident)) + ' fresh processes' if len(ident) > 1 else 'in a fresh process'}** "
+            "(target: identify <= 3 s)",
             "",
             "| step | median wall | all runs | others' CPU during the process | load avg at its end |",
             "|---|---:|---|---:|---:|",
@@ -268,13 +284,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="ident-excitation", help="human wrench (ident-excitation)")
     ap.add_argument("--out-dir", type=Path, default=HERE / "out" / "ident_flights", help="where the flights are kept")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    add_readme_option(ap)
     ap.add_argument("--profile", action="store_true", help="print a cProfile of identify on the first flight")
     ap.add_argument("--only", choices=["identify", "batch"], help="run only (a) or only (b)")
     ap.add_argument("--blas-threads", type=int, help="set OPENBLAS_NUM_THREADS / OMP_NUM_THREADS for every measured "
                                                      "process (default: as the environment has them)")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     if args.repeat < 1 or args.flights < 1:
         ap.error("--repeat and --flights must be >= 1")
+    prov = Provenance.start(__file__, argv, PACKAGES)
     flights = make_flights(args)
     if args.blas_threads:
         for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
@@ -291,11 +310,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"batch of {len(flights)} flights, jobs 1 and 2, {args.repeat} times ...", file=sys.stderr)
         with tempfile.TemporaryDirectory() as tmp:
             batch = bench_batch(flights, args.repeat, Path(tmp))
-    text = markdown(args, flights, ident, batch)
+    prov.finish()
+    text = markdown(args, flights, ident, batch, prov)
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, text)
     return 0
 
 

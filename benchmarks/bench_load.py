@@ -31,6 +31,7 @@ Targets shown beside the numbers: baseline/ours >= 5x and >= 1 M messages/s on R
 Usage::
 
     .venv/bin/python benchmarks/bench_load.py --minutes 10 --repeat 3 --markdown benchmarks/out/bench_load.md
+    .venv/bin/python benchmarks/bench_load.py --readme                        # rewrite the README's bench-load block
     .venv/bin/python benchmarks/bench_load.py --minutes 1 --profile mcap      # cProfile of one load, in-process
 """
 
@@ -58,6 +59,10 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, file_note, fingerprint, write_readme  # noqa: E402
+
+PACKAGES = ("palletrone_logs",)  # what the benchmark exercises (the code fingerprint covers these)
+README_BLOCK = "bench-load"
 SUFFIXES = {"mcap": ".mcap", "db3": ".db3", "bag": ".bag"}
 FORMAT_NAMES = {"mcap": "ROS 2 MCAP", "db3": "rosbag2 sqlite3", "bag": "ROS 1 bag"}
 T0_NS = 1_700_000_000 * 10**9
@@ -81,15 +86,8 @@ SHARED_IMPORTS = (
 
 
 def code_fingerprint() -> str:
-    """A short hash of palletrone_logs' sources, to tell which code a run measured (and whether it changed)."""
-    import hashlib
-
-    h = hashlib.sha256()
-    pkg = ROOT / "palletrone_logs"
-    for f in sorted(pkg.rglob("*.py")):
-        h.update(str(f.relative_to(pkg)).encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:12]
+    """The fingerprint of the code a process imports (:func:`benchmarks._common.fingerprint` of :data:`PACKAGES`)."""
+    return fingerprint(PACKAGES)
 
 
 def import_all() -> None:
@@ -184,7 +182,8 @@ def make_flight(minutes: float, seed: int) -> Any:
 
 
 def ensure_files(out_dir: Path, minutes: float, seed: int, formats: list[str], regenerate: bool) -> dict[str, Path]:
-    """The flight in each format, written (once) into ``out_dir`` under a name keyed by minutes and seed."""
+    """The flight in each format, written (once) into ``out_dir`` under a name keyed by minutes and seed (the
+    formats written by this call are kept in :data:`GENERATED`)."""
     from palletrone_logs.writers import write
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -197,9 +196,13 @@ def ensure_files(out_dir: Path, minutes: float, seed: int, formats: list[str], r
         for f in todo:
             t = time.perf_counter()
             write(log, paths[f])
+            GENERATED.add(f)
             print(f"wrote {paths[f]} ({paths[f].stat().st_size / MIB:.0f} MiB) in {time.perf_counter() - t:.1f} s",
                   flush=True)
     return paths
+
+
+GENERATED: set[str] = set()
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -318,9 +321,14 @@ def _mark(ok: bool) -> str:
     return "✓" if ok else "✗"
 
 
-def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Namespace, codes: set[str]) -> str:
+def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Namespace, prov: Provenance,
+           paths: dict[str, Path]) -> str:
     import rosbags
 
+    title = (f"#### Load benchmark: {args.minutes:g}-minute synthetic flight (seed {args.seed}), "
+             f"{', '.join(FORMAT_NAMES[f] for f in paths)}; medians of {args.repeat}, each run in a fresh process")
+    files = "; ".join(f"{p.name} ({p.stat().st_size / MIB:.0f} MiB, {file_note(p, f in GENERATED)})"
+                      for f, p in paths.items())
     head = ("| format | messages | ours (s) | baseline (s) | baseline/ours | ours msg/s | ours peak RSS (MiB) "
             "| ours RSS increment (MiB) | decoded arrays (MiB) | increment/arrays | baseline peak RSS (MiB) "
             "| equal to baseline |")
@@ -338,15 +346,22 @@ def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Nam
             f"| {FORMAT_NAMES[r['format']]} | {r['messages']:,} | {r['ours_s']:.2f} | {r['baseline_s']:.1f} "
             f"| {speed_s} | {rate_s} | {r['ours_rss'] / MIB:.0f} | {inc / MIB:.0f} | {r['array_bytes'] / MIB:.0f} "
             f"| {ratio:.2f}× {_mark(ratio <= TARGET_RSS_RATIO)} | {r['baseline_rss'] / MIB:.0f} | {eq} |")
-    meta = (f"{args.minutes:g}-minute synthetic flight, median of {args.repeat} runs each in a fresh subprocess; "
-            f"import-only child peak RSS {imports_rss / MIB:.0f} MiB (subtracted for the increment). "
+    meta = (f"Import-only child peak RSS {imports_rss / MIB:.0f} MiB (subtracted for the increment). "
             f"Python {platform.python_version()}, numpy {np.__version__}, rosbags {_version('rosbags', rosbags)}, "
-            f"{_ncpu()} CPUs. palletrone_logs sources sha256 {', '.join(sorted(codes))}.")
-    if len(codes) > 1:
-        meta += " WARNING: palletrone_logs changed during the run, so rows may have measured different code; rerun."
+            f"{_ncpu()} CPUs, load average at the end {_load():.2f}. Files: {files}; read once before timing (warm "
+            "page cache); ours and the baseline alternate.")
+    every = "; ".join(f"{FORMAT_NAMES[r['format']]} ours {', '.join(f'{x:.2f}' for x in r['ours_all'])}, baseline "
+                      f"{', '.join(f'{x:.1f}' for x in r['baseline_all'])}" for r in results)
+    meta += f" Every run (s, in order): {every}."
     targets = (f"Targets: baseline/ours ≥ {TARGET_SPEEDUP:g}× and ≥ {TARGET_RATE / 1e6:g} M msg/s on ROS 2 MCAP "
                f"(✓/✗ shown there only); RSS increment ≤ {TARGET_RSS_RATIO:g}× the decoded arrays (all formats).")
-    return "\n".join([*lines, "", meta, targets]) + "\n"
+    return "\n".join([title, "", prov.line(), "", *lines, "", meta, targets]) + "\n"
+
+
+def _load() -> float:
+    import os
+
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
 
 def _version(dist: str, module: Any) -> str:
@@ -404,13 +419,15 @@ def exclusive(out_dir: Path) -> Iterator[None]:
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def measure(paths: dict[str, Path], repeat: int, out_dir: Path) -> tuple[list[dict[str, Any]], float, set[str]]:
-    """Run the import-only, ours and baseline children; return per-format results, import-only RSS, code hashes."""
+def measure(paths: dict[str, Path], repeat: int, out_dir: Path,
+            prov: Provenance) -> tuple[list[dict[str, Any]], float]:
+    """Run the import-only, ours and baseline children; return per-format results and the import-only RSS (the
+    fingerprint each child computed of the code it imported goes to ``prov``)."""
     for p in paths.values():
         _warm(p)
-    codes = {code_fingerprint()}
     imports = [run_child("imports") for _ in range(repeat)]
-    codes |= {r["code"] for r in imports}
+    for r in imports:
+        prov.observe(r["code"])
     imports_rss = statistics.median(r["maxrss_bytes"] for r in imports)
     print(f"import-only child: peak RSS {imports_rss / MIB:.0f} MiB", flush=True)
 
@@ -423,7 +440,7 @@ def measure(paths: dict[str, Path], repeat: int, out_dir: Path) -> tuple[list[di
                 for mode in ("ours", "baseline"):  # alternate, so drifting machine load hits both alike
                     r = run_child(mode, path, dumps[mode] if i == 0 else None)
                     runs[mode].append(r)
-                    codes.add(r["code"])
+                    prov.observe(r["code"])
                     print(f"{fmt:5s} {mode:8s} run {i + 1}: {r['seconds']:7.2f} s, {r['messages']:,} messages, "
                           f"peak RSS {r['maxrss_bytes'] / MIB:.0f} MiB", flush=True)
             all_equal, differ = compare(dumps["ours"], dumps["baseline"])
@@ -435,13 +452,14 @@ def measure(paths: dict[str, Path], repeat: int, out_dir: Path) -> tuple[list[di
             "array_bytes": ours[0]["array_bytes"],
             "ours_s": statistics.median(r["seconds"] for r in ours),
             "baseline_s": statistics.median(r["seconds"] for r in base),
+            "ours_all": [r["seconds"] for r in ours],
+            "baseline_all": [r["seconds"] for r in base],
             "ours_rss": statistics.median(r["maxrss_bytes"] for r in ours),
             "baseline_rss": statistics.median(r["maxrss_bytes"] for r in base),
             "all_equal": all_equal,
             "differ": differ,
         })
-    codes.add(code_fingerprint())
-    return results, imports_rss, codes
+    return results, imports_rss
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -451,6 +469,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--formats", default="mcap,db3,bag", help="comma-separated subset of mcap,db3,bag")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out", help="where the logs are cached")
     ap.add_argument("--markdown", type=Path, default=None, help="also write the result table to this file")
+    add_readme_option(ap)
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic flight (default 0)")
     ap.add_argument("--regenerate", action="store_true", help="rewrite the cached logs")
     ap.add_argument("--profile", choices=list(SUFFIXES), default=None,
@@ -458,6 +477,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--child", choices=["imports", "ours", "baseline"], help=argparse.SUPPRESS)
     ap.add_argument("--path", type=Path, help=argparse.SUPPRESS)
     ap.add_argument("--dump", type=Path, help=argparse.SUPPRESS)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
 
     if args.child:
@@ -475,18 +495,22 @@ def main(argv: list[str] | None = None) -> int:
             profile(paths[args.profile])
         return 0
 
+    prov = Provenance.start(__file__, argv, PACKAGES)
     with exclusive(args.out_dir):
         paths = ensure_files(args.out_dir, args.minutes, args.seed, formats, args.regenerate)
-        results, imports_rss, codes = measure(paths, args.repeat, args.out_dir)
-    if len(codes) > 1:
-        print(f"WARNING: palletrone_logs changed during the run (fingerprints {sorted(codes)})", flush=True)
-    table = report(results, imports_rss, args, codes)
+        results, imports_rss = measure(paths, args.repeat, args.out_dir, prov)
+    prov.finish()
+    if prov.changed:
+        print(f"WARNING: palletrone_logs changed during the run (fingerprints {prov.seen})", flush=True)
+    table = report(results, imports_rss, args, prov, paths)
     print()
     print(table)
     if args.markdown is not None:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(table, encoding="utf-8")
         print(f"wrote {args.markdown}")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, table)
     return 0
 
 

@@ -30,7 +30,8 @@ What is measured (all in one process, ``--repeat`` times each; the table shows m
     ``palletrone-replay simulate SCENARIO --duration 60*MINUTES -o F.mcap`` (``--cli-runs`` times: simulate, the
     flight log, the MCAP writer) and ``simulate()`` alone (the runs of (a) in new processes). With
     ``--baseline-tree PATH`` (another checkout, e.g. ``git worktree add /tmp/old HEAD``) the same runs import that
-    tree's code, alternately with ours.
+    tree's code, alternately with ours (the first calls of (a) alternate with the baseline's), and the table gives
+    ours / baseline.
 
 Targets shown beside the numbers: numba >= 1 M steps/s; estimate <= 0.5 s and >= 100x the per-sample loop; the
 command's peak RSS (median) <= ``--max-rss-mib`` (1536 MiB, issue 12's "1.5 GB" for 10 minutes). Exit status 1, with
@@ -41,6 +42,7 @@ Usage::
     .venv/bin/python benchmarks/bench_replay.py --markdown benchmarks/out/replay.md
     .venv/bin/python benchmarks/bench_replay.py --memory-only --baseline-tree /tmp/old   # (c) only, beside old code
     .venv/bin/python benchmarks/bench_replay.py --minutes 1 --repeat 3      # quicker
+    .venv/bin/python benchmarks/bench_replay.py --baseline-tree /tmp/old --readme   # rewrite the README's block
 """
 
 from __future__ import annotations
@@ -62,11 +64,14 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
 from replay.params import Params, load_profile  # noqa: E402
 from replay.scenarios import SCENARIOS, get_scenario  # noqa: E402
 from replay.sim import SimResult, SimSetup, prepare, simulate  # noqa: E402
 
 FloatArray = NDArray[np.float64]
+PACKAGES = ("palletrone_logs", "replay")  # what the benchmark exercises (the code fingerprint covers these)
+README_BLOCK = "bench-replay"
 
 
 def _median_time(fn: Callable[[], Any], repeat: int) -> tuple[float, list[float], Any]:
@@ -131,7 +136,11 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     t_sim, sim_times, result = _median_time(
         lambda: simulate(params, seconds, seed=args.seed, engine="numba", **kw), args.repeat
     )
-    first_times = [_first_call_in_new_process(args) for _ in range(args.fresh_processes)]
+    first_times = []
+    for _ in range(args.fresh_processes):  # alternately with the baseline's, when there is one
+        first_times.append(_first_call_in_new_process(args))
+        if args.baseline_tree is not None:
+            _first_call_in_new_process(args, args.baseline_tree)
 
     n_py = round(args.python_seconds * params.loop.rate_hz)
     kw_py = {**kw, "human": kw["human"][:n_py], "external": None if kw["external"] is None else kw["external"][:n_py]}
@@ -209,13 +218,10 @@ def bench_memory(args: argparse.Namespace) -> tuple[list[str], float]:
                 run.stdout = f"{out.stat().st_size / 2**20:.0f} MiB"
                 out.unlink()
                 _RUNS.setdefault(("cli", str(tree)), []).append(run)
-    if args.memory_only:
+    if args.memory_only:  # otherwise they ran in (a), ours and the baseline's alternately
         for _ in range(args.fresh_processes):
             for _label, tree in trees:
                 _first_call_in_new_process(args, tree)
-    elif args.baseline_tree is not None:  # ours ran in (a)
-        for _ in range(args.fresh_processes):
-            _first_call_in_new_process(args, args.baseline_tree)
     lines = [
         "",
         f"**(c) memory**, each run in a new process: peak RSS (VmHWM of the process) and wall time, medians (target: "
@@ -225,6 +231,7 @@ def bench_memory(args: argparse.Namespace) -> tuple[list[str], float]:
         "|---|---|---:|---|---:|---|",
     ]
     ours = float("nan")
+    medians: dict[tuple[str, str], tuple[float, float]] = {}
     what = {"cli": f"`palletrone-replay simulate {args.scenario} --duration {seconds:g} -o F.mcap`",
             "simulate()": "`simulate()` alone (imports, compiled loop loaded, the run; time: the call only)"}
     for kind in ("cli", "simulate()"):
@@ -238,10 +245,17 @@ def bench_memory(args: argparse.Namespace) -> tuple[list[str], float]:
             mark = ""
             if kind == "cli" and label == "ours":
                 ours, mark = peak, " ✓" if peak <= args.max_rss_mib else " ✗"
+            medians[(kind, label)] = (peak, statistics.median(secs))
             size = f" ({runs[0].stdout})" if kind == "cli" else ""
             lines.append(f"| {what[kind]}{size} | {label} (`{tree}`) | {peak:.0f} MiB{mark} | "
                          f"{', '.join(f'{r.peak_mib:.0f}' for r in runs)} | {_fmt_s(statistics.median(secs))} | "
                          f"{', '.join(_fmt_s(x) for x in secs)} |")
+    ratios = [f"{label}: peak RSS {medians[(kind, 'ours')][0] / medians[(kind, 'baseline')][0]:.2f}x, time "
+              f"{medians[(kind, 'ours')][1] / medians[(kind, 'baseline')][1]:.2f}x"
+              for kind, label in (("cli", "the command"), ("simulate()", "`simulate()` alone"))
+              if (kind, "ours") in medians and (kind, "baseline") in medians]
+    if ratios:
+        lines += ["", f"Ours / baseline (ratios of the medians, runs alternating): {'; '.join(ratios)}."]
     return lines, ours
 
 
@@ -332,15 +346,28 @@ def _fmt_s(x: float) -> str:
     return f"{x * 1e3:.1f} ms" if x < 1.0 else f"{x:.2f} s"
 
 
-def markdown(args: argparse.Namespace, sim: list[dict[str, Any]], sim_info: dict[str, Any],
-             est: list[dict[str, Any]], est_info: dict[str, Any]) -> str:  # fmt: skip
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
-    lines = [
-        f"### Replay benchmark: {args.minutes:g} min at 1 kHz, scenario `{args.scenario}` (paper profile, seed "
-        f"{args.seed}), medians of {args.repeat}",
+def title(args: argparse.Namespace, prov: Provenance) -> str:
+    what = "memory only" if args.memory_only else f"medians of {args.repeat}"
+    return "\n".join([
+        f"#### Replay benchmark: {args.minutes:g} min at 1 kHz, scenario `{args.scenario}` (paper profile, seed "
+        f"{args.seed}), {what}",
+        "",
+        prov.line(),
         "",
         f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
-        f"{load:.2f}. numba loop compiled or loaded from the cache in {sim_info['compile_s']:.2f} s before timing.",
+        f"{_load():.2f}.",
+        "",
+    ])
+
+
+def _load() -> float:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
+def markdown(args: argparse.Namespace, sim: list[dict[str, Any]], sim_info: dict[str, Any],
+             est: list[dict[str, Any]], est_info: dict[str, Any]) -> str:  # fmt: skip
+    lines = [
+        f"numba loop compiled or loaded from the cache in {sim_info['compile_s']:.2f} s before timing.",
         "",
         "**(a) closed-loop simulator** (target: numba >= 1 M steps/s)",
         "",
@@ -392,15 +419,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fresh-processes", type=int, default=5,
                     help="new processes timing a first simulate() call each (5; 0 skips)")  # fmt: skip
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    add_readme_option(ap)
     ap.add_argument("--baseline-tree", type=Path, metavar="PATH",
                     help="also measure (c) importing this checkout's code (e.g. a worktree of an older commit)")
     ap.add_argument("--cli-runs", type=int, default=1, help="runs of the simulate command per tree in (c) (1)")
     ap.add_argument("--memory-only", action="store_true", help="only (c), the memory runs")
     ap.add_argument("--max-rss-mib", type=float, default=MAX_RSS_MIB,
                     help=f"bound on the simulate command's peak RSS (default {MAX_RSS_MIB:g} MiB)")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     if args.repeat < 1 or args.cli_runs < 1:
         ap.error("--repeat and --cli-runs must be >= 1")
+    prov = Provenance.start(__file__, argv, PACKAGES, baseline=args.baseline_tree)
     params = load_profile("paper")
     text = ""
     if not args.memory_only:
@@ -412,11 +442,14 @@ def main(argv: list[str] | None = None) -> int:
         text = markdown(args, sim, sim_info, est, est_info)
     print("memory (new processes) ...", file=sys.stderr)
     mem_lines, peak = bench_memory(args)
-    text += "\n".join(mem_lines) + "\n"
+    prov.finish()
+    text = title(args, prov) + text + "\n".join(mem_lines) + "\n"
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, text)
     if peak > args.max_rss_mib:
         print(f"FAIL: palletrone-replay simulate of {args.minutes:g} min peaked at {peak:.0f} MiB RSS (median of "
               f"{args.cli_runs}), over the bound of {args.max_rss_mib:g} MiB", file=sys.stderr)

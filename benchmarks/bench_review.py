@@ -34,6 +34,7 @@ Usage::
     .venv/bin/python benchmarks/bench_review.py --markdown benchmarks/out/review.md
     .venv/bin/python benchmarks/bench_review.py --baseline-tree /tmp/old      # memory and time beside older code
     .venv/bin/python benchmarks/bench_review.py --minutes 1 --repeat 3      # quicker
+    .venv/bin/python benchmarks/bench_review.py --baseline-tree /tmp/old --readme   # rewrite the README's block
 """
 
 from __future__ import annotations
@@ -57,9 +58,13 @@ if str(ROOT) not in sys.path:
 
 import rerun as rr  # noqa: E402
 
+from benchmarks._common import LAYERS, Provenance, add_readme_option, file_note, write_readme  # noqa: E402
 from palletrone_logs import FlightLog, load  # noqa: E402
 from palletrone_logs.schema import STREAMS  # noqa: E402
 from replay.params import Params, load_profile  # noqa: E402
+
+PACKAGES = LAYERS  # the review exercises the whole product (the code fingerprint covers it)
+README_BLOCK = "bench-review"
 
 
 def make_flight(params: Params, minutes: float, seed: int) -> FlightLog:
@@ -76,14 +81,16 @@ def make_flight(params: Params, minutes: float, seed: int) -> FlightLog:
     return to_flight_log(res, params, name=f"exp3-cargo-{minutes:g}min")
 
 
-def ensure_flight(out_dir: Path, params: Params, minutes: float, seed: int) -> Path:
+def ensure_flight(out_dir: Path, params: Params, minutes: float, seed: int) -> tuple[Path, bool]:
+    """The flight's MCAP in ``out_dir`` and whether this call wrote it (else it was cached there)."""
     from palletrone_logs.writers import write
 
     path = out_dir / f"review_flight_{minutes:g}min_seed{seed}.mcap"
-    if not path.exists():
-        print(f"writing {path} …", file=sys.stderr)
-        write(make_flight(params, minutes, seed), path)
-    return path
+    if path.exists():
+        return path, False
+    print(f"writing {path} …", file=sys.stderr)
+    write(make_flight(params, minutes, seed), path)
+    return path, True
 
 
 def _median(fn: Callable[[], Any], repeat: int) -> tuple[float, list[float]]:
@@ -184,14 +191,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--slice-seconds", type=float, default=2.0)
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out")
     ap.add_argument("--markdown", type=Path)
+    add_readme_option(ap)
     ap.add_argument("--baseline-tree", type=Path, metavar="PATH",
                     help="also run (b) with the comparison importing this checkout's code, for memory and time")
     ap.add_argument("--max-rss-mib", type=float, default=MAX_RSS_MIB,
                     help=f"bound on the review's peak RSS (default {MAX_RSS_MIB:g} MiB)")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     args.out_dir.mkdir(parents=True, exist_ok=True)
+    prov = Provenance.start(__file__, argv, PACKAGES, baseline=args.baseline_tree)
     params = load_profile("paper")
-    path = ensure_flight(args.out_dir, params, args.minutes, args.seed)
+    path, generated = ensure_flight(args.out_dir, params, args.minutes, args.seed)
     log = load(path)
     n_samples = sum(len(s) for s in log.values())
     n_scalars = sum(s.data.size for s in log.values())
@@ -221,13 +231,17 @@ def main(argv: list[str] | None = None) -> int:
         t_e2e_dob, e2e_dob_times = _median(lambda: end_to_end(path, d / "e2e_dob.rrd", "--no-compare"), args.repeat)
     ratio = t_row_scaled / t_col
     load_avg = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    mem_lines, peak = memory_table(args, path)
+    prov.finish()
     lines = [
-        f"#### Review benchmark: {args.minutes:g} min flight (exp3-cargo, every stream at 1 kHz), medians of "
-        f"{args.repeat}",
+        f"#### Review benchmark: {args.minutes:g} min flight (exp3-cargo, seed {args.seed}, every stream at 1 kHz), "
+        f"medians of {args.repeat}",
+        "",
+        prov.line(),
         "",
         f"Python {platform.python_version()}, rerun-sdk {rr.__version__}, {os.cpu_count()} CPUs, load average at the "
         f"end {load_avg:.2f}. Flight: {path.name}, {n_samples:,} samples, {n_scalars:,} scalars "
-        f"({path.stat().st_size / 2**20:.0f} MiB MCAP).",
+        f"({path.stat().st_size / 2**20:.0f} MiB MCAP, {file_note(path, generated)}).",
         "",
         "| run | samples | time | samples/s | target |",
         "|---|---:|---:|---:|---|",
@@ -252,13 +266,14 @@ def main(argv: list[str] | None = None) -> int:
     comparison = [ln for ln in (_LAST_SUMMARY[0] if _LAST_SUMMARY else "").splitlines() if ln.startswith("estimators")]
     if comparison:
         lines.append(f"End to end ran with: {comparison[0]}")
-    mem_lines, peak = memory_table(args, path)
     lines += mem_lines
     text = "\n".join(lines) + "\n"
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, text)
     if t_e2e > MAX_E2E_S:
         print(f"FAIL: palletrone-review on the {args.minutes:g}-minute flight took {t_e2e:.1f} s end to end (median "
               f"of {args.repeat}), over the target of {MAX_E2E_S:g} s", file=sys.stderr)
@@ -281,16 +296,22 @@ def memory_table(args: argparse.Namespace, path: Path) -> tuple[list[str], float
                f"process), median of {args.repeat} (target: <= {args.max_rss_mib:g} MiB)", "",
            "| code | peak RSS | every run | time | every run |", "|---|---:|---|---:|---|"]
     ours = float("nan")
+    medians: dict[str, tuple[float, float]] = {}
     for label, tree in rows:
         runs = _RUNS.get((str(tree), ()), [])
         if not runs:
             continue
         peak = statistics.median(r.peak_mib for r in runs)
+        medians[label] = (peak, statistics.median(r.seconds for r in runs))
         ours = peak if label == "ours" else ours
         mark = f" {_mark(peak <= args.max_rss_mib)}" if label == "ours" else ""
         out.append(f"| {label} (`{tree}`) | {peak:.0f} MiB{mark} | {', '.join(f'{r.peak_mib:.0f}' for r in runs)} | "
                    f"{statistics.median(r.seconds for r in runs):.1f} s | "
                    f"{', '.join(f'{r.seconds:.1f}' for r in runs)} |")
+    if "ours" in medians and "baseline" in medians:
+        (p0, t0), (p1, t1) = medians["ours"], medians["baseline"]
+        out += ["", f"Ours / baseline (ratios of the medians, runs alternating): peak RSS {p0 / p1:.2f}x, time "
+                    f"{t0 / t1:.2f}x."]
     return out, ours
 
 

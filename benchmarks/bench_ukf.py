@@ -21,6 +21,7 @@ Usage::
     .venv/bin/python benchmarks/bench_ukf.py
     .venv/bin/python benchmarks/bench_ukf.py --samples 0 --repeat 5        # the real flight only (quicker)
     .venv/bin/python benchmarks/bench_ukf.py --markdown benchmarks/out/ukf.md
+    .venv/bin/python benchmarks/bench_ukf.py --readme        # rewrite the README's bench-ukf block
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
 from ident.estimators import ukf  # noqa: E402
 from ident.estimators.base import FlightInputs  # noqa: E402
 from palletrone_logs import load  # noqa: E402
@@ -51,6 +53,9 @@ from replay.params import load_profile  # noqa: E402
 FloatArray = NDArray[np.float64]
 TARGET_SPEEDUP = 2.0
 TARGET_DEV = 1e-9
+BEFORE = "9b2a88c"  # the commit whose loop is kept verbatim below
+PACKAGES = ("palletrone_logs", "replay", "ident")  # what the benchmark exercises (the code fingerprint covers these)
+README_BLOCK = "bench-ukf"
 
 
 # ---- before: ident/estimators/ukf.py at commit 9b2a88c, verbatim but for the old_ prefix ---------------------------
@@ -351,13 +356,19 @@ def _mark(ok: bool) -> str:
     return "ok" if ok else "**MISSED**"
 
 
-def markdown(args: argparse.Namespace, results: list[dict[str, Any]]) -> str:
+def markdown(args: argparse.Namespace, results: list[dict[str, Any]], prov: Provenance) -> str:
     load_avg = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    log = args.log.resolve()
+    log_name = log.relative_to(ROOT) if log.is_relative_to(ROOT) else log
+    tiling = (f"tiled to {args.samples:,} IMU samples" if args.samples > 0 else "as it is")
     lines = [
-        f"### UKF loop benchmark: `{args.log}`, profile `{args.profile}`, medians of {args.repeat}",
+        f"#### UKF loop benchmark: `{log_name}` {tiling}, profile `{args.profile}`, medians of {args.repeat}",
+        "",
+        prov.line(),
         "",
         f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
-        f"{load_avg:.2f}. Before: the loop of commit 9b2a88c (kept in this file); after: `ukf.run_numba`.",
+        f"{load_avg:.2f}. Before: the loop of commit {BEFORE} (kept in this file); after: `ukf.run_numba`; run "
+        "alternately in this process.",
         "",
         "| estimator | states | samples | before µs/sample | after µs/sample | speed-up | CPU µs/sample before / "
         "after | max dev. real flight (own rounding floor) | max dev. tiled (own rounding floor) | compile/load s |",
@@ -387,7 +398,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="runs of each, median shown (3)")
     ap.add_argument("--variants", default="ukf,ukf-dm", help="ukf (18 states) and/or ukf-dm (19, with Δm)")
     ap.add_argument("--markdown", type=Path, help="also write the table to this file")
+    add_readme_option(ap)
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
+    prov = Provenance.start(__file__, argv, PACKAGES)
     inp = FlightInputs(load(args.log), load_profile(args.profile))
     results = []
     for name in args.variants.split(","):
@@ -395,11 +409,14 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--variants: unknown {name!r} (ukf, ukf-dm)")
         print(f"{name} ...", file=sys.stderr)
         results.append(measure(name, ukf.setup(inp, augmented=name == "ukf-dm"), args.samples, args.repeat))
-    text = markdown(args, results)
+    prov.finish()
+    text = markdown(args, results, prov)
     print(text)
     if args.markdown:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, text)
     ok = all(r["speedup"] >= TARGET_SPEEDUP and r["dev_real"] <= TARGET_DEV for r in results)
     return 0 if ok else 1
 

@@ -19,6 +19,7 @@ Usage::
 
     .venv/bin/python benchmarks/fuzz_readers.py --cases 10000 --markdown benchmarks/out/fuzz_readers.md
     .venv/bin/python benchmarks/fuzz_readers.py --seed 1 --only 4711          # reproduce one case, traceback shown
+    .venv/bin/python benchmarks/fuzz_readers.py --cases 10000 --readme        # rewrite the README's bench-fuzz block
 """
 
 from __future__ import annotations
@@ -33,7 +34,34 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
 from tests.fuzz import harness as h  # noqa: E402
+
+PACKAGES = ("palletrone_logs",)  # the readers (the code fingerprint covers these)
+README_BLOCK = "bench-fuzz"
+
+
+def readme_block(args: argparse.Namespace, prov: Provenance, n_seeds: int, table: str,
+                 per_seed: dict[str, dict[str, float]]) -> str:
+    """The README's block: title, provenance, the figures, and which seed files the largest memory growth came from."""
+    by_growth = sorted(per_seed.items(), key=lambda kv: -kv[1]["max_rss_growth_mib"])
+    top, rest = by_growth[:3], max((v["max_rss_growth_mib"] for _n, v in by_growth[3:]), default=0.0)
+    growth = ("Largest peak-RSS growth per case, by seed file: "
+              + ", ".join(f"{n} {v['max_rss_growth_mib']:.0f} MiB" for n, v in top)
+              + f"; every other seed file at most {rest:.0f} MiB.")
+    return "\n".join([
+        f"#### Reader fuzzing: {args.cases} cases, seed {args.seed}, {args.workers} workers",
+        "",
+        prov.line(),
+        "",
+        f"{n_seeds} seed files, bombs of {args.bomb_mib} MiB; a case counts as a hang after {args.timeout:g} s and as "
+        f"over the memory bound above {args.mem_bound_mib} MiB of peak-RSS growth.",
+        "",
+        table,
+        "",
+        growth,
+        "",
+    ])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,9 +75,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bomb-mib", type=int, default=128, help="real uncompressed size of the bomb seeds")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out" / "fuzz")
     ap.add_argument("--markdown", type=Path, help="write the figures table here")
+    add_readme_option(ap)
     ap.add_argument("--json", type=Path, help="write figures, error classes and failures here")
     ap.add_argument("--only", type=int, help="run case ONLY in this process and show its outcome")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
+    prov = Provenance.start(__file__, argv, PACKAGES)
 
     t0 = time.perf_counter()
     seeds = h.build_seeds(args.out_dir / "seeds", bomb_mib=args.bomb_mib)
@@ -107,6 +138,9 @@ def main(argv: list[str] | None = None) -> int:
         args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(f"Seed {args.seed}, {len(seeds)} seed files, bombs of {args.bomb_mib} MiB.\n\n"
                                  f"{table}\n")
+    prov.finish()
+    if args.readme is not None:
+        write_readme(args.readme, README_BLOCK, readme_block(args, prov, len(seeds), table, per_seed))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"figures": rep.figures(), "errors": dict(rep.error_classes()),

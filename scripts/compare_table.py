@@ -23,6 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
 from ident.compare import compare_flight, jsonable  # noqa: E402
 from ident.estimators import ESTIMATORS  # noqa: E402
 from palletrone_logs import load  # noqa: E402
@@ -31,6 +32,8 @@ from replay.params import load_profile  # noqa: E402
 
 FLIGHTS = ("exp1-4dof.mcap", "exp2-pulley.mcap", "exp3-cargo.mcap", "ident-excitation.mcap", "wind-gust.mcap",
            "lab-2023-10-17.bag")
+PACKAGES = ("palletrone_logs", "replay", "ident")
+README_BLOCK = "compare-table"
 DEFAULT = ("dob", "kf", "kf-res-noise", "kf-vel-dob", "kf-vel-noise", "ukf", "ukf-dm", "momentum")
 
 
@@ -81,18 +84,16 @@ def table(flights: list[str], estimators: list[str]) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("-o", "--output", type=Path, help="write the table here (default: stdout)")
-    ap.add_argument("--readme", type=Path, help="replace the table between the compare-table markers of this file")
+    add_readme_option(ap)
     ap.add_argument("--estimators", default=",".join(DEFAULT), help=f"from {', '.join(ESTIMATORS)}")
     ap.add_argument("--flights", default=",".join(FLIGHTS), help="sample flights (names in sample_logs/)")
+    argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
+    prov = Provenance.start(__file__, argv, PACKAGES)
     text = table([s for s in args.flights.split(",") if s], [s for s in args.estimators.split(",") if s])
+    prov.finish()
     if args.readme:
-        doc = args.readme.read_text(encoding="utf-8")
-        start, end = "<!-- compare-table:start -->", "<!-- compare-table:end -->"
-        if start not in doc or end not in doc:
-            raise SystemExit(f"{args.readme}: no {start} ... {end} markers")
-        head, rest = doc.split(start, 1)
-        args.readme.write_text(f"{head}{start}\n{text}{end}{rest.split(end, 1)[1]}", encoding="utf-8")
+        write_readme(args.readme, README_BLOCK, f"{prov.line()}\n\n{text}")
     elif args.output:
         args.output.write_text(text, encoding="utf-8")
     else:

@@ -72,13 +72,7 @@ class FlightInputs:
     # -- required by every estimator ------------------------------------------------------------------------------
     @cached_property
     def _imu(self) -> tuple[NDArray[np.int64], FloatArray, FloatArray]:
-        log = self.log
-        if "imu" not in log:
-            raise MissingStreamError(f"{self.source}: needs stream 'imu' (accel_* and gyro_*); the log has {list(log)}")
-        imu = log["imu"]
-        if not imu.has("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"):
-            raise MissingStreamError(f"{self.source}: stream 'imu' needs accel_x..z and gyro_x..z; it has "
-                                     f"{list(imu.channels)}")
+        self.flight.imu  # noqa: B018 - the one check (and message) of the flight's analysis: imu with accel_*, gyro_*
         f, g = self.flight.f_imu, self.flight.gyro
         if len(f) < 2:
             raise MissingStreamError(f"{self.source}: stream 'imu' has {len(f)} sample(s); the estimators need >= 2")
