@@ -214,6 +214,7 @@ def _segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segm
     previous: NDArray[np.bool_] | None = None
     start = START_FROM_FORCE
     contact = _ContactMask(s, slice(a, b), mass_kg, force, torque, alpha)
+    previous_fit = False
     for _ in range(MASK_ITERATIONS):  # the contact mask needs J, the fit needs the mask: iterated
         mask = contact.mask(None if start else J0)
         start = False
@@ -232,12 +233,15 @@ def _segment_inertia(log: FlightLog, params: Params, s: FlightSignals, seg: Segm
         # bootstrap blocks of 0.5 s, shorter when the contact-free samples are few (at least 8 blocks)
         block = max(1, min(round(0.5 / s.dt), len(idx) // 8))
         normal = _Normal(A, force[rows], block)  # the regressors' products: the same for both passes
-        for _ in range(2):  # gyroscopic term W x J W with the current estimate
+        # the gyroscopic term W x J W with the current estimate (refined by the next iteration, and once more when the
+        # mask settles at the first)
+        for _ in range(1 if previous_fit else 2):
             theta, std, cond = normal.fit(torque[rows], s.gyro[rows], J0)
             com_z = float(theta[6]) if np.isfinite(theta[6]) else None
             J_new = _matrix(theta)
             if np.isfinite(J_new).all() and (np.diag(J_new) > 0).all():
                 J0 = J_new
+        previous_fit = True
     J_est, J_std = theta[:3], std[:3]
     snr = (np.sqrt(np.mean(A**2, axis=0)) / noise).tolist() if len(idx) else [0.0, 0.0, 0.0]
     G = A.T @ A if len(idx) else np.eye(3)
@@ -293,10 +297,14 @@ class _Normal:
         self.block, self.nb = block, n // block
         Pb = self.P[: self.nb * block].reshape(self.nb, block, 6)
         self.S = self.P.T @ self.P
-        self.Sb = np.einsum("bki,bkj->bij", Pb, Pb)  # (nb, 6, 6)
+        self.Sb = np.matmul(Pb.transpose(0, 2, 1), Pb)  # (nb, 6, 6), block by block
         self.G = np.einsum("aic,ij,ajd->cd", _ROWS, self.S, _ROWS)
         self.Gb = np.einsum("aic,bij,ajd->bcd", _ROWS, self.Sb, _ROWS)  # (nb, 10, 10)
-        self.picks = np.random.default_rng(0).integers(0, self.nb, (draws, self.nb))  # deterministic report
+        picks = np.random.default_rng(0).integers(0, self.nb, (draws, self.nb))  # deterministic report
+        # how often each block is drawn in each draw (draws, nb): a draw's sums are then one matrix product, without
+        # a (draws, nb, 10, 10) gather (~190 MB on a 10-minute segment)
+        self.counts = np.zeros((draws, self.nb))
+        np.add.at(self.counts, (np.repeat(np.arange(draws), self.nb), picks.ravel()), 1.0)
 
     def fit(self, T: FloatArray, W: FloatArray, J: FloatArray) -> tuple[FloatArray, FloatArray, float]:
         """``theta`` (7,) = (J_xx, J_yy, J_zz, J_xy, J_xz, J_yz kg·m², c_z m; c_z NaN when not resolved to better
@@ -305,8 +313,8 @@ class _Normal:
         kg·m², the estimate the gyroscopic term uses."""
         y = T - np.cross(W, W @ J.T)
         R = self.P.T @ y  # (6, 3)
-        Rb = np.einsum("bki,bka->bia", self.P[: self.nb * self.block].reshape(self.nb, self.block, 6),
-                       y[: self.nb * self.block].reshape(self.nb, self.block, 3))
+        Rb = np.matmul(self.P[: self.nb * self.block].reshape(self.nb, self.block, 6).transpose(0, 2, 1),
+                       y[: self.nb * self.block].reshape(self.nb, self.block, 3))  # (nb, 6, 3)
         r = np.einsum("aic,ia->c", _ROWS, R)
         rb = np.einsum("aic,bia->bc", _ROWS, Rb)
 
@@ -319,8 +327,9 @@ class _Normal:
             if not np.isfinite(c) or c > 1e12:
                 return theta, std, c
             theta[cols] = np.linalg.solve(g, r[cols])
-            gs = self.Gb[:, cols][:, :, cols][self.picks].sum(axis=1)
-            rs = rb[:, cols][self.picks].sum(axis=1)
+            k = len(cols)
+            gs = (self.counts @ self.Gb[:, cols][:, :, cols].reshape(self.nb, k * k)).reshape(-1, k, k)
+            rs = self.counts @ rb[:, cols]
             with np.errstate(all="ignore"):
                 est = np.linalg.solve(gs + 1e-12 * np.eye(len(cols)), rs[..., None])[..., 0]
             std[cols] = np.std(est, axis=0)
