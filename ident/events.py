@@ -140,7 +140,7 @@ def flight_events(flight: FlightAnalysis) -> EventTimeline:
 
 
 def _timeline(flight: FlightAnalysis) -> EventTimeline:
-    from .mass import flight_mass, flight_signals, quiet_mask
+    from .mass import flight_mass, flight_signals, quiet_mask, segment_bounds
 
     sig = flight_signals(flight)
     mass = flight_mass(flight)
@@ -157,9 +157,8 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
     # (Eq. 7): cargo's inertia while the vehicle accelerates is not a force at the CoM
     # (the IMU at the CoM, as in Eq. 1-2 and the simulator)
     m_bar = flight.params.nominal.mass
-    edges = [0, *[int(np.searchsorted(t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(t_s)]
     extra = np.zeros_like(sig.f_imu)
-    for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+    for seg, (a, b) in zip(mass.segments, segment_bounds(t_s, mass.segments), strict=True):
         if np.isfinite(seg.mass_kg):
             extra[a:b] = (seg.mass_kg - m_bar) * sig.f_imu[a:b]
     wrench[:, :3] += q_filtered(extra, flight)  # through Q_t, as E_f is (Eq. 7)

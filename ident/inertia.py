@@ -40,7 +40,7 @@ from palletrone_logs import FlightLog
 from replay.flight import FlightAnalysis
 from replay.params import Params
 
-from .mass import ALPHA_WINDOW_S, FlightSignals, MassResult, Segment, actuator_wrench, angular_acceleration
+from .mass import ALPHA_WINDOW_S, FlightSignals, MassResult, Segment, about_com, acting_wrench, angular_acceleration
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
@@ -92,16 +92,13 @@ MASK_SETTLED = 1e-3
 def _torque(log: FlightLog, params: Params, s: FlightSignals, com: FloatArray) -> tuple[FloatArray, str]:
     """Torque about the CoM (N, 3) N·m body FRD of the actuators (measured when logged, else the applied command)."""
     w, src = s.cached(("inertia_torque_sources", id(log), id(params)), lambda: _torque_sources(log, params, s))
-    t = w[:, 3:] - np.cross(com, w[:, :3])  # about the CoM: T_o - p_c x F_p (Eq. 2)
-    return t, src
+    return about_com(w, com), src  # Eq. (2): T_o - p_c x F_p
 
 
 def _torque_sources(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, str]:
     """The actuators' wrench (N, 6) N, N·m about the body origin and its source; the same for every mass segment."""
-    measured = actuator_wrench(log, params, s)
-    if measured is not None:
-        return measured, "actuators, contact-free samples"
-    return s.applied, f"{s.wrench_source}, contact-free samples"
+    w, src = acting_wrench(log, params, s)
+    return w, f"{src}, contact-free samples"
 
 
 def contact_free(s: FlightSignals, rows: slice, mass_kg: float, force: FloatArray, torque: FloatArray,

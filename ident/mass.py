@@ -114,6 +114,27 @@ def actuator_wrench(log: FlightLog, params: Params, s: FlightSignals) -> FloatAr
     return s.cached(("actuator_wrench", id(log), id(params)), compute)
 
 
+def acting_wrench(log: FlightLog, params: Params, s: FlightSignals) -> tuple[FloatArray, str]:
+    """The actuators' wrench (N, 6) N, N·m body FRD on the IMU stamps — measured (:func:`actuator_wrench`) when the
+    log has the actuators, else the applied command — and which of the two it is."""
+    measured = actuator_wrench(log, params, s)
+    return (s.applied, s.wrench_source) if measured is None else (measured, "actuators")
+
+
+def about_com(wrench: FloatArray, com: FloatArray) -> FloatArray:
+    """The torque (N, 3) N·m body FRD of ``wrench`` (N, 6), about the body origin, moved to the CoM ``com`` (3,) m
+    body FRD: ``T_o - p_c x F_p`` (Eq. 2)."""
+    out: FloatArray = wrench[:, 3:] - np.cross(com, wrench[:, :3])
+    return out
+
+
+def segment_bounds(t_s: FloatArray, segments: list[Segment]) -> list[tuple[int, int]]:
+    """The sample index range ``[a, b)`` of each mass segment on the stamps ``t_s`` (s), contiguous from the first
+    sample to the last (a segment starts where the previous one ends)."""
+    edges = [0, *[int(np.searchsorted(t_s, seg.t_start_s)) for seg in segments[1:]], len(t_s)]
+    return list(itertools.pairwise(edges))
+
+
 def human_force(flight: FlightAnalysis) -> tuple[FloatArray, str]:
     """The human force (N, 3) N body FRD on the IMU stamps, from the flight's own signals: what the dynamics do not
     explain with each mass segment's identified mass, ``H = m f_imu - F_p`` (Eq. 1-2; ``F_p`` from the measured
@@ -123,15 +144,12 @@ def human_force(flight: FlightAnalysis) -> tuple[FloatArray, str]:
     def compute() -> tuple[FloatArray, str]:
         s = flight_signals(flight)
         mass = flight_mass(flight)
-        measured = actuator_wrench(flight.log, flight.params, s)
-        force = s.applied[:, :3] if measured is None else measured[:, :3]
-        edges = [0, *[int(np.searchsorted(s.t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(s.t_s)]
+        wrench, src = acting_wrench(flight.log, flight.params, s)
         out = np.empty_like(s.f_imu)
-        for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+        for seg, (a, b) in zip(mass.segments, segment_bounds(s.t_s, mass.segments), strict=True):
             m = seg.mass_kg if np.isfinite(seg.mass_kg) else flight.params.nominal.mass
-            out[a:b] = m * s.f_imu[a:b] - force[a:b]  # Eq. (1)-(2): m f = F_p + H
+            out[a:b] = m * s.f_imu[a:b] - wrench[a:b, :3]  # Eq. (1)-(2): m f = F_p + H
         out.flags.writeable = False  # shared
-        src = "actuators" if measured is not None else s.wrench_source
         return out, f"m f_imu - F_p (identified mass per segment, F_p from {src})"
 
     return flight.cached("ident.human_force", compute)
@@ -546,8 +564,7 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
     from scipy.signal import butter, sosfiltfilt
 
     sos = butter(2, min(ARM_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
-    measured = actuator_wrench(log, params, s)  # measured: no actuator lag in H
-    wrench = s.applied if measured is None else measured
+    wrench, src = acting_wrench(log, params, s)  # measured: no actuator lag in H
     from .inertia import inertia_matrix, segment_inertia
 
     alpha, _, _ = angular_acceleration(s)
@@ -559,7 +576,7 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
             continue
         h = sosfiltfilt(sos, seg.mass_kg * s.f_imu[a:b] - wrench[a:b, :3], axis=0)  # Eq. (1)-(2): m f = F_p + H
         com = np.array([*(c if np.isfinite(c) else 0.0 for c in seg.com_offset_m), 0.0])
-        torque = wrench[a:b, 3:] - np.cross(com, wrench[a:b, :3])  # about the CoM: T_o - p_c x F_p (Eq. 2)
+        torque = about_com(wrench[a:b], com)  # Eq. (2)
         w = s.gyro[a:b]
         J = inertia_matrix(segment_inertia(log, params, s, seg), params)  # identified where it is, else J̄
         r = sosfiltfilt(sos, (alpha[a:b] @ J.T + np.cross(w, w @ J.T) - torque)[:, 1])  # Eq. (1): the human's t_y
@@ -578,6 +595,5 @@ def handle_arm(log: FlightLog, s: FlightSignals, segments: list[Segment],
                 arm_dob = -float(X[push, 0] @ y[push] / (X[push, 0] @ X[push, 0]))
     if arm_dob is None:
         return None, "not identifiable: no vertical pushes", None
-    src = "actuators" if measured is not None else s.wrench_source
     return arm_dob, f"pitch torque residual against the human's vertical and forward force (F_p, T from {src})", \
         arm_dob

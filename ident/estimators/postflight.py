@@ -19,7 +19,6 @@ Both read no truth; neither runs on the vehicle.
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import numpy as np
@@ -46,17 +45,17 @@ def dob_id_estimate(inp: FlightInputs, name: str = "dob-id") -> EstimatorOutput:
     """``[E_f, E_t]`` (N, 6) and the human ``[f_x, f_y, f_z, t_z]`` (N, 4), body FRD, N and N·m, on the IMU stamps:
     the replay's DOB with each mass segment's identified mass (see the module docstring)."""
     from ident.events import q_filtered
-    from ident.mass import flight_mass, flight_signals
+    from ident.mass import flight_mass, flight_signals, segment_bounds
 
     inp.f_imu  # noqa: B018 - the same input check (and message) as the other estimators
     t0 = time.perf_counter()
     flight = inp.flight
     s, mass = flight_signals(flight), flight_mass(flight)
     m_bar = flight.params.nominal.mass
-    edges = [0, *[int(np.searchsorted(s.t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(s.t_s)]
+    bounds = segment_bounds(s.t_s, mass.segments)
     extra = np.zeros_like(s.f_imu)
     masses = np.full(len(s.t_s), np.nan)
-    for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+    for seg, (a, b) in zip(mass.segments, bounds, strict=True):
         m = seg.mass_kg if np.isfinite(seg.mass_kg) else m_bar  # an unidentified segment keeps the nominal
         extra[a:b] = (m - m_bar) * s.f_imu[a:b]
         masses[a:b] = m
@@ -67,7 +66,7 @@ def dob_id_estimate(inp: FlightInputs, name: str = "dob-id") -> EstimatorOutput:
     # bias times m (~0.2 N, in the force channel) does not reach
     fz8 = flight.replay.columns("human_fz")[:, 0]
     cargo_segments = 0
-    for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+    for seg, (a, b) in zip(mass.segments, bounds, strict=True):
         if not (np.isfinite(seg.mass_kg) and abs(seg.mass_kg - m_bar) > CARGO_KG):
             human[a:b, 2] = fz8[a:b]
         else:
@@ -108,20 +107,26 @@ def residual(flight: FlightAnalysis) -> tuple[FloatArray, FloatArray, list[list[
 
 def _residual(flight: FlightAnalysis) -> tuple[FloatArray, FloatArray, list[list[float] | None], str]:
     from ident.inertia import _ContactMask, inertia_matrix, segment_inertia
-    from ident.mass import actuator_wrench, angular_acceleration, flight_mass, flight_signals, human_force
+    from ident.mass import (
+        about_com,
+        acting_wrench,
+        angular_acceleration,
+        flight_mass,
+        flight_signals,
+        human_force,
+        segment_bounds,
+    )
 
     s, mass = flight_signals(flight), flight_mass(flight)
     force = np.array(human_force(flight)[0])  # Eq. (1)-(2): m f - F_p per segment; a copy, the offsets come off
     alpha, _, _ = angular_acceleration(s)
-    measured = actuator_wrench(flight.log, flight.params, s)
-    applied = s.applied if measured is None else measured
+    applied, source = acting_wrench(flight.log, flight.params, s)
     torque = np.empty_like(alpha)
-    edges = [0, *[int(np.searchsorted(s.t_s, seg.t_start_s)) for seg in mass.segments[1:]], len(s.t_s)]
     offsets: list[list[float] | None] = []
-    for seg, (a, b) in zip(mass.segments, itertools.pairwise(edges), strict=True):
+    for seg, (a, b) in zip(mass.segments, segment_bounds(s.t_s, mass.segments), strict=True):
         J = inertia_matrix(segment_inertia(flight.log, flight.params, s, seg), flight.params)
         com = np.array([*(c if np.isfinite(c) else 0.0 for c in seg.com_offset_m), 0.0])
-        t_com = applied[:, 3:] - np.cross(com, applied[:, :3])  # about the CoM: T_o - p_c x F_p (Eq. 2)
+        t_com = about_com(applied, com)  # Eq. (2)
         w = s.gyro[a:b]
         torque[a:b] = alpha[a:b] @ J.T + np.cross(w, w @ J.T) - t_com[a:b]  # Eq. (1): J a + W x J W = T + E_t
         m = seg.mass_kg if np.isfinite(seg.mass_kg) else flight.params.nominal.mass
@@ -135,7 +140,7 @@ def _residual(flight: FlightAnalysis) -> tuple[FloatArray, FloatArray, list[list
             offsets.append(None)
     force.flags.writeable = False
     torque.flags.writeable = False
-    return force, torque, offsets, "actuators" if measured is not None else s.wrench_source
+    return force, torque, offsets, source
 
 
 def zero_phase_estimate(inp: FlightInputs, name: str = "zero-phase") -> EstimatorOutput:
