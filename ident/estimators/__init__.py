@@ -18,6 +18,8 @@ name               what                                                         
 ``momentum``       momentum-based observer (Tomić et al.)                                             + pose, velocity
 ``dob-id``         post-flight: the DOB with each mass segment's identified mass (fz: force channel)   imu, wrench
 ``zero-phase``     post-flight: the residual with the identified mass and J, zero-phase low-passed     imu, wrench
+``kf-rts``         post-flight: RTS smoother of the per-axis KF (random-walk wrench, noise tuning) on  imu, wrench
+                   the residual with the identified mass and J (``smoother.py``)
 =================  =================================================================================  ================
 
 "wrench" = ``wrench_cmd`` or ``actuators`` (the applied wrench, ``replay.estimate.applied_wrench``). Fast engines by
@@ -34,6 +36,7 @@ from .dob import dob_estimate
 from .kf import kf_estimate
 from .momentum import momentum_estimate
 from .postflight import dob_id_estimate, zero_phase_estimate
+from .smoother import kf_rts_estimate
 from .ukf import ukf_estimate
 
 __all__ = ["DEFAULT_ESTIMATORS", "ESTIMATORS", "HUMAN_CHANNELS", "EstimatorError", "EstimatorOutput",
@@ -52,6 +55,7 @@ ESTIMATORS: dict[str, Runner] = {
     "momentum": lambda inp, engine: momentum_estimate(inp, engine or "numba", name="momentum"),
     "dob-id": lambda inp, engine: dob_id_estimate(inp),
     "zero-phase": lambda inp, engine: zero_phase_estimate(inp),
+    "kf-rts": lambda inp, engine: kf_rts_estimate(inp, engine or "fast", name="kf-rts"),
 }
 DEFAULT_ESTIMATORS = ("dob", "kf", "ukf", "momentum")
 

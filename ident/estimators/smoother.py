@@ -1,0 +1,213 @@
+"""``kf-rts``: a fixed-interval Rauch–Tung–Striebel smoother over the per-axis Kalman filter of the external wrench,
+run on the post-flight residual (issue 15, item 3).
+
+Input: the residual of :func:`ident.estimators.postflight.residual` — each mass segment's identified mass, CoM and
+inertia, ``H_f = m f - F_p`` and ``E_t = J a + W x J W - T`` (Eq. 1-2, about the identified CoM; F_p, T from the
+measured ``actuators`` when logged), static offsets removed — six channels, body FRD, N and N·m, on the IMU stamps.
+
+Model of one channel: the residual form of :mod:`ident.estimators.kf` (``z`` measures the wrench directly)::
+
+    w_k = w_{k-1} + e_k,   e ~ N(0, q)        (random walk: kf.py's F_e / tau_e state)
+    z_k = w_k + n_k,       n ~ N(0, r)
+
+kf.py's residual form also carries ``v``; it is not observed and does not enter ``w``'s estimate (kf.steady_state
+drops it too), so the state here is the wrench channel alone (dim 1), for the filter and for the smoother.
+
+* Forward pass, the steady-state Kalman filter: ``x_k = (1 - K) x_{k-1} + K z_k`` with ``K = P⁻ / (P⁻ + r)``, ``P⁻``
+  the solution of the discrete algebraic Riccati equation (``scipy.linalg.solve_discrete_are``, through
+  :func:`ident.estimators.kf.steady_state`), ``x_{-1} = z_0``.
+* Backward pass, the RTS smoother at steady state: ``s_k = x_k + C (s_{k+1} - x_k)`` with ``C = P⁺ / P⁻``
+  (``P⁺ = (1 - K) P⁻``, so ``C = 1 - K`` for this model) and ``s_{N-1} = x_{N-1}``.
+
+Both are first-order constant-coefficient recursions: ``scipy.signal.lfilter`` forward, then over the reversed
+sequence — no Python loop over samples. (With ``C = 1 - K`` the steady-state smoother is the forward filter run
+forward and then backward: a zero-phase first-order pair, like ``zero-phase``'s Butterworth pair, with its pole from
+the flight's own noise.)
+
+Tuning (per channel; kf.py's ``noise`` tuning, on the whole flight since post-flight all of it is known): ``r`` the
+residual's white-noise variance from its first differences (robust MAD, :func:`ident.estimators.kf.white_var`), then
+``q`` by maximum likelihood of the steady-state filter's innovations, ``r`` held (kf.py's search, a bounded one over
+log10(q/r) in [-14, 2]; its likelihood with the scalar Riccati solution in closed form, :func:`innovation_nll`). The
+force residual's noise is white (the accelerometer's times m); the torque residual's is not (the Savitzky–Golay
+derivative of the gyro, :func:`ident.mass.angular_acceleration`, has coloured it), so there the likelihood picks a
+wide band (``K`` ≈ 0.9) and the torques are essentially the residual's.
+
+Output: the external wrench ``[E_f, E_t]`` (N, 6) smoothed, and the human wrench ``[f_x, f_y, f_z, t_z]`` (N, 4) =
+``[E_f, E_t,z]`` like ``zero-phase`` (Eq. 8's rows 1, 2, 4; ``f_z`` from the force channel: the cargo is in the
+identified mass). ``extra['edge']`` (N,) is 1 within :data:`EDGE_TAU` time constants of the slowest channel's pole of
+either end of the flight, where the smoother has one side only (the last sample is the causal filter's), at most
+``zero-phase``'s :data:`~ident.estimators.postflight.EDGE_S` (a channel without any push gets a pole near 1 and would
+otherwise flag a short flight whole).
+
+Engines: ``fast`` (the lfilter passes above, the default) and ``filterpy`` (``filterpy.kalman.KalmanFilter`` stepped
+per sample, then ``filterpy.kalman.rts_smoother``: the reference, slow — for windows). They are the same estimator
+when filterpy's prior covariance is the steady state ``P⁻`` (which the ``filterpy`` engine uses): ``P⁻`` is the
+Riccati recursion's fixed point, so filterpy's covariance, gain and smoother gain stay the steady-state ones at every
+sample (tests: <= 1e-9 N on a window of a sample flight).
+
+Measured (ident-excitation.mcap, 12 000 samples, the six channels, a shared 2-core machine under load, best of
+several runs): the fast path 5-7 ms (0.4-0.6 µs per sample, the DARE included), filterpy 5.7-7.9 s (480-660 µs per
+sample): ~1100x; the whole estimator with its tuning 25-77 ms against ~6-8 s with the filterpy engine (100-230x);
+both engines agree to 4e-15 N over the flight. A 10-minute flight (600 000 samples): tuning 1.2 s, smoothing 0.09 s.
+Human force RMSE against the truth (ident.compare): ident-excitation 0.009 / 0.005 / 0.042 N, tz 0.015 N·m
+(zero-phase 0.012 / 0.010 / 0.055, 0.010); exp1-4dof 0.053 / 0.052 / 0.041, 0.013 (zero-phase 0.047 / 0.047 /
+0.033, 0.007); exp3-cargo 0.156 / 0.112 / 0.125, 0.011 (zero-phase 0.154 / 0.110 / 0.123, 0.002); lag 0 ms on
+every moving channel. The simulated flight of tests/ident/test_smoother.py (pushes in x, y, z and yaw, a 2.93 kg
+cargo event): 0.032 / 0.029 / 0.035 N, 0.013 N·m, lag within 0.5 sample (the raw residual's own).
+
+Reads no truth; does not run on the vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import signal
+
+from .base import EstimatorError, EstimatorOutput, FlightInputs
+from .kf import AxisModel, steady_state, white_var
+from .postflight import EDGE_S, residual
+
+FloatArray = NDArray[np.float64]
+ENGINES = ("fast", "filterpy")
+EDGE_TAU = 5.0
+"""Time constants of the slowest channel's pole flagged at each end (``extra['edge']``): beyond them the missing
+other side weighs below e^-5 (0.7 %)."""
+MIN_R = 1e-18
+"""Floor of the measurement variance (a noiseless residual, e.g. ideal sensors)."""
+
+
+def gains(q: float, r: float) -> tuple[float, float, float]:
+    """``(K, C, P⁻)`` of the steady-state filter and smoother of the random walk + white noise model: ``q``, ``r``
+    (unit² per sample, the unit of the channel: N² or (N·m)²) the process and measurement variances."""
+    model = AxisModel.make(1.0, 1.0, q, r, False)  # residual form: dt and inertia only touch the unobserved v
+    K_vec, S = steady_state(model)  # K = P⁻ / (P⁻ + r), S = P⁻ + r, P⁻ from solve_discrete_are
+    K = float(K_vec[1])
+    P_prior = S - r
+    P_post = (1.0 - K) * P_prior  # P⁺ = (1 - K) P⁻
+    C = P_post / P_prior if P_prior > 0 else 0.0  # RTS gain C = P⁺ Aᵀ (P⁻)⁻¹, A = 1
+    return K, C, P_prior
+
+
+def rts_fast(z: FloatArray, q: float, r: float, x0: float | None = None) -> FloatArray:
+    """The steady-state RTS smoother of one channel: ``z`` (N,) the residual (N or N·m, body FRD) -> (N,) smoothed,
+    same unit and frame. ``x0``: the prior mean of the first sample (default ``z[0]``), with covariance ``P⁻``."""
+    K, C, _ = gains(q, r)
+    return _passes(np.asarray(z, dtype=float), K, C, x0)
+
+
+def _passes(z: FloatArray, K: float, C: float, x0: float | None) -> FloatArray:
+    """The forward and backward recursions over ``z`` (N,) with the steady-state gains ``K`` and ``C``."""
+    prior = float(z[0]) if x0 is None else float(x0)
+    # forward: x_k = (1 - K) x_{k-1} + K z_k, x_{-1} = x0
+    xf, _ = signal.lfilter([K], [1.0, -(1.0 - K)], z, zi=[(1.0 - K) * prior])
+    # backward, on the reversed sequence y_j = s_{N-1-j}: y_j = (1 - C) xf_{N-1-j} + C y_{j-1}, y_0 = xf_{N-1}
+    xr = np.asarray(xf)[::-1]
+    ys, _ = signal.lfilter([1.0 - C], [1.0, -C], xr, zi=[C * float(xr[0])])
+    out: FloatArray = np.ascontiguousarray(np.asarray(ys)[::-1])
+    return out
+
+
+def rts_filterpy(z: FloatArray, q: float, r: float, x0: float | None = None,
+                 P0: float | None = None) -> FloatArray:
+    """The reference: ``filterpy.kalman.KalmanFilter`` stepped per sample over ``z`` (N,) (N or N·m, body FRD), then
+    ``filterpy.kalman.rts_smoother``; returns (N,) smoothed, same unit and frame. Step k: predict (none at k = 0),
+    update with ``z[k]``. ``x0`` the first sample's prior mean (default ``z[0]``), ``P0`` its variance (default the
+    steady-state ``P⁻``: then this is :func:`rts_fast`'s estimator, see the module docstring)."""
+    from filterpy.kalman import KalmanFilter, rts_smoother
+
+    z = np.asarray(z, dtype=float)
+    n = len(z)
+    _, _, P_prior = gains(q, r)
+    kf = KalmanFilter(dim_x=1, dim_z=1)
+    kf.F = np.eye(1)
+    kf.H = np.eye(1)
+    kf.Q = np.array([[q]])
+    kf.R = np.array([[r]])
+    kf.x = np.array([[float(z[0]) if x0 is None else float(x0)]])
+    kf.P = np.array([[P_prior if P0 is None else float(P0)]])
+    xs = np.empty((n, 1))
+    Ps = np.empty((n, 1, 1))
+    for k in range(n):
+        if k:
+            kf.predict()
+        kf.update(np.array([[z[k]]]))
+        xs[k] = kf.x[:, 0]
+        Ps[k] = kf.P
+    x, _, _, _ = rts_smoother(xs, Ps, [kf.F] * n, [kf.Q] * n)
+    out: FloatArray = np.asarray(x[:, 0], dtype=float)
+    return out
+
+
+def innovation_nll(z: FloatArray, q: float, r: float) -> float:
+    """Mean negative log-likelihood of the steady-state filter's innovations ``z_k - x_{k-1}`` over ``z`` (N,) (N or
+    N·m, body FRD), ``x_{-1} = z_0``: :func:`ident.estimators.kf.innovation_nll` of the residual form, with the
+    scalar Riccati equation solved in closed form (``P⁻² = q P⁻ + q r``) instead of by ``solve_discrete_are`` — the
+    tuning's search calls it ~50 times per channel, and the DARE solver was 85 % of the estimator's time."""
+    P = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r))  # P⁻ = P⁺ + q, P⁺ = P⁻ r / (P⁻ + r)
+    S = P + r  # innovation variance
+    K = P / S
+    xf, _ = signal.lfilter([K], [1.0, -(1.0 - K)], z, zi=[(1.0 - K) * float(z[0])])
+    e = z[1:] - np.asarray(xf)[:-1]
+    return float(np.dot(e, e) / len(e) / S + math.log(S))
+
+
+def tune(z: FloatArray) -> tuple[float, float]:
+    """``(q, r)`` of one channel from the residual ``z`` (N,) itself (N or N·m, body FRD): ``r`` from its first
+    differences, ``q`` by maximum likelihood of the innovations over all of ``z``, ``r`` held — the search of
+    :func:`ident.estimators.kf.fit_q` (bounded, log10(q/r) in [-14, 2], to 0.05) on :func:`innovation_nll`."""
+    from scipy.optimize import minimize_scalar
+
+    z = np.asarray(z, dtype=float)
+    r = max(white_var(z), MIN_R)
+    if not math.isfinite(r) or len(z) < 3:
+        raise EstimatorError("kf-rts: the residual has fewer than 3 finite samples; no noise level to tune from")
+    res = minimize_scalar(lambda lg: innovation_nll(z, r * 10.0**lg, r), bounds=(-14.0, 2.0), method="bounded",
+                          options={"xatol": 0.05})
+    return float(r * 10.0 ** float(res.x)), r
+
+
+def edge_samples(Ks: list[float]) -> int:
+    """Samples at each end flagged in ``extra['edge']``: :data:`EDGE_TAU` time constants of the slowest pole
+    ``1 - K`` of the forward gains ``Ks`` (the smoother's pole is the same, C = 1 - K)."""
+    a = max(1.0 - K for K in Ks)
+    if a <= 0.0:
+        return 1
+    if a >= 1.0:
+        return 1 << 62
+    return max(1, math.ceil(EDGE_TAU / -math.log(a)))  # tau = -1 / ln(a) samples
+
+
+def kf_rts_estimate(inp: FlightInputs, engine: str = "fast", name: str = "kf-rts") -> EstimatorOutput:
+    """``[E_f, E_t]`` (N, 6) and the human ``[f_x, f_y, f_z, t_z]`` (N, 4), body FRD, N and N·m, on the IMU stamps:
+    the RTS-smoothed post-flight residual (see the module docstring). ``engine``: ``fast`` or ``filterpy``."""
+    if engine not in ENGINES:
+        raise EstimatorError(f"kf-rts: engine must be one of {', '.join(ENGINES)}; got {engine!r}")
+    inp.f_imu  # noqa: B018 - the same input check (and message) as the other estimators
+    t0 = time.perf_counter()  # the residual (when not cached yet) and the tuning are part of the estimator's cost
+    force, torque, offsets, source = residual(inp.flight)  # Eq. (1)-(2) with the identified mass, CoM and J
+    z = np.column_stack([force, torque])  # (N, 6): H_f (N) and E_t (N·m), body FRD
+    wrench = np.empty_like(z)
+    qs, rs, Ks = [], [], []
+    for j in range(6):
+        q, r = tune(z[:, j])
+        K, C, _ = gains(q, r)
+        wrench[:, j] = _passes(z[:, j], K, C, None) if engine == "fast" else rts_filterpy(z[:, j], q, r)
+        qs.append(q)
+        rs.append(r)
+        Ks.append(K)
+    human = wrench[:, [0, 1, 2, 5]]  # Eq. (8) rows 1, 2, 4 with E_f = H_f (Eq. 2); f_z from the force channel
+    n = len(inp.t_ns)
+    k = min(n, edge_samples(Ks), max(1, round(EDGE_S / inp.dt)))
+    edge = np.zeros(n)
+    edge[:k] = 1.0
+    edge[n - k:] = 1.0
+    seconds = time.perf_counter() - t0
+    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds, extra={"edge": edge},
+                           notes={"engine": engine, "tuning": "noise (r: white_var, q: innovation ML, whole flight)",
+                                  "q": qs, "r": rs, "gain": Ks, "edge_s": k * inp.dt,
+                                  "offsets_removed": offsets, "mass": "identified per segment (ident.mass)",
+                                  "wrench_source": source})
