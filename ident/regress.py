@@ -8,10 +8,11 @@ directories) the estimators are replayed (:func:`replay.estimate.estimate`), the
 (:func:`ident.cli.identify`) and the estimators are compared (:func:`ident.compare.compare_flight`). From the three
 reports a flat set of *figures* is taken (:func:`flight_figures`): mass, CoM, inertia and the times of every mass
 segment (a cargo event starts a segment), handle arm, FRF fidelity, the rendered admittance M / D per channel, every
-estimator's RMSE / lag / bias / noise, the disturbances found, and how closely the replay reproduces the log's own
-``onboard_estimate`` (the replay-vs-flight check). The identification reads no truth; where the log has truth, its
-errors against it are scored as separate figures (``accuracy.*``: mass per segment, handle arm;
-:mod:`ident.score`) beside the comparison's RMSEs. Each figure is compared with the flight's baseline
+estimator's RMSE / lag / bias / noise, the disturbances found (and, on a simulated flight, their precision / recall
+against the truth of the external wrench: ``compare.disturbance_score.*``, :mod:`ident.score`), and how closely the
+replay reproduces the log's own ``onboard_estimate`` (the replay-vs-flight check). The identification reads no truth;
+where the log has truth, its errors against it are scored as separate figures (``accuracy.*``: mass per segment,
+handle arm; :mod:`ident.score`) beside the comparison's RMSEs. Each figure is compared with the flight's baseline
 ``DIR/<file name>.json``, which stores, per figure, the value, its unit and a tolerance: the figure holds when
 ``|now - baseline| <= abs + rel * |baseline|`` (defaults per unit: :data:`TOLERANCES`; edit them in the JSON, an
 ``--update`` keeps edited tolerances). A figure that disappears, or that was a number and is now not identifiable
@@ -280,6 +281,12 @@ def _compare_figures(rep: dict[str, Any], out: dict[str, Figure]) -> bool:
         out[f"compare.disturbance{i}.t_start_s"] = Figure.of(d["t_start_s"], "s")
         out[f"compare.disturbance{i}.t_end_s"] = Figure.of(d["t_end_s"], "s")
         out[f"compare.disturbance{i}.peak_force_N"] = Figure.of(d["peak_force_N"], "N")
+    score = rep.get("disturbance_score")
+    if score is not None:  # against the external wrench's truth (ident.score.score_disturbances)
+        for k in ("precision", "recall"):
+            out[f"compare.disturbance_score.{k}"] = Figure.of(score[k], "1")
+        for k in ("true_spans", "false_alarms", "misses"):
+            out[f"compare.disturbance_score.{k}"] = Figure.of(score[k], "count")
     return True
 
 

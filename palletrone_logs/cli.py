@@ -30,7 +30,7 @@ PROG = "palletrone-logs"
 
 def info_dict(log: FlightLog) -> dict[str, Any]:
     """The ``info --json`` object: ``{"streams": {name: {"count", "rate_hz", "t_start_ns", "t_end_ns", "channels"}}}``
-    plus the file, format, profile and loader notes."""
+    plus the file, format, profile, loader notes and the log's own attributes (``LogMetadata.attributes``)."""
     from .quality import rate_hz
 
     streams = {}
@@ -45,7 +45,8 @@ def info_dict(log: FlightLog) -> dict[str, Any]:
             "time_source": s.provenance.time_source,
         }
     return {"file": log.metadata.source_file, "format": log.metadata.format, "profile": log.metadata.profile,
-            "message_count": log.message_count, "streams": streams, "notes": list(log.metadata.notes)}
+            "message_count": log.message_count, "streams": streams, "notes": list(log.metadata.notes),
+            "attributes": dict(log.metadata.attributes)}
 
 
 def format_info(log: FlightLog) -> str:
@@ -65,6 +66,8 @@ def format_info(log: FlightLog) -> str:
             lines.append(f"  {name:<20}{s['count']:>9}{rate:>10}{st:>10.2f}{en:>10.2f}  {' '.join(s['channels'])}")
     for note in d["notes"]:
         lines.append(f"  note: {note}")
+    for key, value in d["attributes"].items():
+        lines.append(f"  attribute {key}: {value if len(value) <= 60 else f'{len(value)} characters (--json)'}")
     return "\n".join(lines)
 
 

@@ -49,9 +49,14 @@ PROJECT_TOPICS: dict[str, tuple[str, str]] = {
     "onboard_estimate": ("/palletrone/onboard_estimate", "palletrone_msgs/msg/WrenchEstimate"),
     "reference": ("/palletrone/reference", "palletrone_msgs/msg/Reference"),
     "human_wrench_truth": ("/palletrone/truth/human_wrench", "geometry_msgs/msg/WrenchStamped"),
+    "external_wrench_truth": ("/palletrone/truth/external_wrench", "geometry_msgs/msg/WrenchStamped"),
     "mass_truth": ("/palletrone/truth/mass", "palletrone_msgs/msg/Mass"),
     "battery": ("/palletrone/battery", "palletrone_msgs/msg/Battery"),
 }
+METADATA_TOPIC = "/palletrone/metadata"
+"""The log's own key/value attributes (:attr:`~palletrone_logs.model.LogMetadata.attributes`): one
+``std_msgs/msg/String`` message holding a JSON object of strings, in any topic layout; not a stream."""
+METADATA_TYPE = "std_msgs/msg/String"
 
 
 def _v(prefix: str, names: tuple[str, ...] = ("x", "y", "z")) -> list[str]:
@@ -90,6 +95,7 @@ DEFAULT_FIELDS: dict[str, dict[str, dict[str, str]]] = {
     "wrench_cmd": {"geometry_msgs/msg/WrenchStamped": _WRENCH},
     "wrench_cmd_raw": {"geometry_msgs/msg/WrenchStamped": _WRENCH},
     "human_wrench_truth": {"geometry_msgs/msg/WrenchStamped": _WRENCH},
+    "external_wrench_truth": {"geometry_msgs/msg/WrenchStamped": _WRENCH},
     "onboard_estimate": {"palletrone_msgs/msg/WrenchEstimate": {
         **dict(zip(("dob_fx", "dob_fy", "dob_fz", "dob_tx", "dob_ty", "dob_tz"),
                    _v("dob.force.") + _v("dob.torque."), strict=True)),
@@ -100,7 +106,7 @@ DEFAULT_FIELDS: dict[str, dict[str, dict[str, str]]] = {
     "battery": {"palletrone_msgs/msg/Battery": {"voltage": "voltage"},
                 "sensor_msgs/msg/BatteryState": {"voltage": "voltage"}},
 }
-for _s in ("wrench_cmd", "wrench_cmd_raw", "human_wrench_truth"):
+for _s in ("wrench_cmd", "wrench_cmd_raw", "human_wrench_truth", "external_wrench_truth"):
     DEFAULT_FIELDS[_s]["geometry_msgs/msg/Wrench"] = {k: v.removeprefix("wrench.") for k, v in _WRENCH.items()}
 
 # vector groups per stream for frame conversion: (kind, channels)
@@ -111,6 +117,7 @@ VECTORS: dict[str, list[tuple[str, tuple[str, ...]]]] = {
     "wrench_cmd": [("body", ("fx", "fy", "fz")), ("body", ("tx", "ty", "tz"))],
     "wrench_cmd_raw": [("body", ("fx", "fy", "fz")), ("body", ("tx", "ty", "tz"))],
     "human_wrench_truth": [("body", ("fx", "fy", "fz")), ("body", ("tx", "ty", "tz"))],
+    "external_wrench_truth": [("body", ("fx", "fy", "fz")), ("body", ("tx", "ty", "tz"))],
     "onboard_estimate": [("body", ("dob_fx", "dob_fy", "dob_fz")), ("body", ("dob_tx", "dob_ty", "dob_tz")),
                          ("body", ("human_fx", "human_fy", "human_fz")), ("bodyz", ("human_tz",))],
     "reference": [("world", ("x", "y", "z")), ("yaw", ("yaw",))],
@@ -303,7 +310,7 @@ def generic_map(src: RawSource) -> TopicMap:
 
 def auto_map(src: RawSource) -> TopicMap:
     """Pick the built-in profile that fits the file's topics."""
-    if any(t.startswith(PROJECT_PREFIX) for t in src.topics):
+    if any(t.startswith(PROJECT_PREFIX) and t != METADATA_TOPIC for t in src.topics):
         return project_map(src)
     info = src.topics.get(LAB_TOPIC)
     if info is not None and info.msgtype == LAB_TYPE:

@@ -33,12 +33,22 @@ class Provenance:
 
 @dataclass(frozen=True)
 class LogMetadata:
-    """Log-level facts: the file, its format, and the topic profile used to map it."""
+    """Log-level facts: the file, its format, and the topic profile used to map it.
+
+    ``attributes``: key/value pairs the log itself carries (``(key, value)`` strings, in order): the ROS writers store
+    them as one JSON ``std_msgs/String`` message on :data:`~palletrone_logs.mapping.METADATA_TOPIC` and the loaders
+    read them back (a simulated flight's draw, for scoring); :meth:`attribute` reads one."""
 
     source_file: str = ""
     format: str = ""
     profile: str = ""
     notes: tuple[str, ...] = ()  # loader remarks, e.g. topics that could not be assigned
+    attributes: tuple[tuple[str, str], ...] = ()
+
+    def attribute(self, key: str, default: str | None = None) -> str | None:
+        """The value of attribute ``key`` (the last one given), else ``default``."""
+        found = [v for k, v in self.attributes if k == key]
+        return found[-1] if found else default
 
 
 @dataclass(frozen=True, eq=False)

@@ -18,6 +18,7 @@ format             recognised by                                          reader
 
 from __future__ import annotations
 
+import json
 import sqlite3
 import stat
 import struct
@@ -28,6 +29,8 @@ from typing import Any, Protocol
 
 from .errors import CorruptLogError, LogError, MappingError, SchemaError, UnknownFormatError
 from .mapping import (
+    METADATA_TOPIC,
+    METADATA_TYPE,
     TopicMap,
     auto_map,
     build_stream,
@@ -112,13 +115,44 @@ def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
         if last[sm.topic] == i:
             del data[sm.topic]
             release_free_memory()  # its memory back to the system before the next stream is built
-    unused = sorted(set(src.topics) - {sm.topic for sm in tmap.streams.values()})
+    attributes = read_attributes(src, notes)
+    unused = sorted(set(src.topics) - {sm.topic for sm in tmap.streams.values()} - {METADATA_TOPIC})
     if unused:
         notes.append(f"topics not mapped to a stream: {', '.join(unused)}")
     if not src.topics or all(i.count == 0 for i in src.topics.values()):
         notes = ["no messages"]
-    meta = LogMetadata(str(path), fmt, tmap.profile, tuple(notes))
+    meta = LogMetadata(str(path), fmt, tmap.profile, tuple(notes), attributes)
     return FlightLog(streams, meta)
+
+
+def read_attributes(src: RawSource, notes: list[str]) -> tuple[tuple[str, str], ...]:
+    """The log's attributes: the JSON object of strings in the first message on :data:`METADATA_TOPIC` (a
+    ``std_msgs/msg/String``, CDR or ROS 1), ``()`` without one; one that cannot be read is a note, not an error
+    (the flight itself is still there)."""
+    info = src.topics.get(METADATA_TOPIC)
+    if info is None or info.count == 0:
+        return ()
+    raw = src.first_message(METADATA_TOPIC)
+    try:
+        if raw is None or info.msgtype != METADATA_TYPE:
+            raise ValueError(f"expected one {METADATA_TYPE} message, got {info.msgtype or '?'}")
+        if info.encoding == "json":
+            text = json.loads(bytes(raw))["data"]
+        else:
+            little = info.encoding != "cdr" or raw[1] == 1  # CDR: encapsulation 0x0001 little, 0x0000 big endian
+            at = 4 if info.encoding == "cdr" else 0
+            (size,) = struct.unpack_from("<I" if little else ">I", raw, at)
+            body = bytes(raw[at + 4:at + 4 + size])
+            if len(body) != size:
+                raise ValueError("the string runs past the message")
+            text = body.rstrip(b"\x00").decode("utf-8")
+        obj = json.loads(text)
+        if not isinstance(obj, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in obj.items()):
+            raise ValueError("not a JSON object of strings")
+    except (ValueError, KeyError, TypeError, IndexError, struct.error) as err:
+        notes.append(f"metadata topic {METADATA_TOPIC}: cannot read its attributes ({err})")
+        return ()
+    return tuple(obj.items())
 
 
 def _stamp_paths(leaves_or_json: Any, encoding: str) -> list[str]:
@@ -180,7 +214,7 @@ class Rosbag2DirReader:
         if len(mcaps) == 1 and not list(path.glob("*.db3")):
             log = load_from_source(McapSource(mcaps[0]), topic_map, "rosbag2-mcap", force_fallback)
             return FlightLog(dict(log), LogMetadata(str(path), "rosbag2-mcap", log.metadata.profile,
-                                                    log.metadata.notes))
+                                                    log.metadata.notes, log.metadata.attributes))
         return load_from_source(open_sqlite(path), topic_map, "rosbag2-sqlite3", force_fallback)
 
 

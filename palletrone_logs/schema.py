@@ -3,6 +3,18 @@
 Every stream is a table: ``t_ns`` (int64 ns) and float64 channels in SI units, world NED / body FRD.
 A stream may hold a subset of its known channels, but only whole *groups* (e.g. all of ``accel_x accel_y accel_z``)
 and always in the order below.
+
+Truth streams (simulated logs only; for scoring, never an input of an analysis):
+
+* ``human_wrench_truth`` — the person's wrench: ``fx fy fz`` N applied at the handle, ``tx ty tz`` N·m about the CoM
+  (Eq. 2: the person's own torque plus the handle arm's moment), body FRD.
+* ``external_wrench_truth`` — every other force the simulator applies to the vehicle: the pulley's tether, gusts, any
+  force of a scenario that does not act at the handle. ``fx fy fz`` N (the force, wherever it acts), ``tx ty tz`` N·m
+  its moment about the CoM, body FRD. Cargo is *not* in it: loading cargo is a change of the mass and the CoM (its
+  weight and inertia follow from them; ``mass_truth`` is its truth), identified as such, not a disturbance. Written
+  on every simulated flight, all zeros when the scenario applies no such force, so that "no disturbance" can be
+  checked; a log without the stream (a real flight) has no such truth.
+* ``mass_truth`` — the total mass (vehicle + cargo), kg.
 """
 
 from __future__ import annotations
@@ -62,6 +74,8 @@ STREAMS: dict[str, StreamSpec] = {
         StreamSpec("reference", (("x", "y", "z"), ("yaw",)), (), "hold", "m, rad", "world NED"),
         StreamSpec("human_wrench_truth", (_xyz("f"), _xyz("t")), (0,), "linear",
                    "N at the handle, N·m about the CoM", "body FRD"),
+        StreamSpec("external_wrench_truth", (_xyz("f"), _xyz("t")), (0,), "linear",
+                   "N, N·m about the CoM", "body FRD"),
         StreamSpec("mass_truth", (("mass",),), (0,), "hold", "kg", "-"),
         StreamSpec("battery", (("voltage",),), (0,), "linear", "V", "-"),
     )

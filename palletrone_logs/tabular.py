@@ -46,7 +46,7 @@ def _meta_json(log: FlightLog) -> str:
     return json.dumps({
         "format": "palletrone-long-1",
         "metadata": {"source_file": log.metadata.source_file, "format": log.metadata.format,
-                     "profile": log.metadata.profile},
+                     "profile": log.metadata.profile, "attributes": [list(kv) for kv in log.metadata.attributes]},
         "provenance": {n: {"topic": s.provenance.topic, "msgtype": s.provenance.msgtype,
                            "time_source": s.provenance.time_source, "frame": s.provenance.frame}
                        for n, s in log.items()},
@@ -154,8 +154,12 @@ def _read_long(path: Path, fmt: str, df: pd.DataFrame, meta: dict[str, Any]) -> 
                         p.get("frame", "NED/FRD"))
         streams.append(stream_from_columns(name, t.to_numpy(dtype=np.int64), cols, pv))
     md = meta.get("metadata", {})
+    attrs = md.get("attributes", [])
+    ok = isinstance(attrs, list) and all(isinstance(kv, list) and len(kv) == 2 and all(isinstance(x, str) for x in kv)
+                                         for kv in attrs)
     return FlightLog(streams, LogMetadata(str(path), fmt, md.get("profile", "palletrone-long"),
-                                          () if streams else ("no messages",)))
+                                          () if streams else ("no messages",),
+                                          tuple((k, v) for k, v in attrs) if ok else ()))
 
 
 def _read_mapped(path: Path, fmt: str, df: pd.DataFrame, tmap: TopicMap) -> FlightLog:

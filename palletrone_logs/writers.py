@@ -3,7 +3,11 @@ CSV and Parquet. Every writer writes to a temporary name beside the target and r
 never leaves a partial file.
 
 ROS formats use the project's own topic layout (:data:`palletrone_logs.mapping.PROJECT_TOPICS`): standard message
-types where one fits, ``palletrone_msgs`` custom types (definitions stored in the file) for the rest. Messages are
+types where one fits, ``palletrone_msgs`` custom types (definitions stored in the file) for the rest; or another
+layout (``layout=``: any topic names, any type of :data:`~palletrone_logs.mapping.DEFAULT_FIELDS`) in ENU/FLU frames
+(``frame="ENU/FLU"``: the loaders' conversions are their own inverses, so the same functions convert the other way).
+The log's :attr:`~palletrone_logs.model.LogMetadata.attributes` are written as one JSON ``std_msgs/String`` message on
+:data:`~palletrone_logs.mapping.METADATA_TOPIC`, which the loaders read back. Messages are
 serialized in bulk: one prototype message is serialized by rosbags, its layout computed, and every sample's numbers
 written into a copy of it at their fixed offsets. Header stamps and log times are the samples' ``t_ns``. A channel
 group that a stream lacks but its message type carries is written as NaN (and dropped again when read back).
@@ -16,7 +20,7 @@ import os
 import shutil
 import sqlite3
 import tempfile
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import OutputError, PalletroneError
-from .mapping import DEFAULT_FIELDS, PROJECT_TOPICS
+from .mapping import DEFAULT_FIELDS, METADATA_TOPIC, METADATA_TYPE, PROJECT_TOPICS, convert_frames
 from .model import FlightLog, Stream
 from .rosmsg import compute_layout
 
@@ -125,7 +129,11 @@ def _set(obj: Any, path: str, value: Any) -> Any:
     return dataclasses.replace(obj, **{head: value})
 
 
-def _prototype(store: Any, msgtype: str, stream: Stream) -> Any:
+FRAME_IDS = {"NED/FRD": ("ned", "palletrone_frd"), "ENU/FLU": ("map", "base_link")}
+"""``header.frame_id`` of world (pose) and body messages in each frame convention the writers write."""
+
+
+def _prototype(store: Any, msgtype: str, stream: Stream, frame: str = "NED/FRD") -> Any:
     """A message of ``msgtype`` with zeros everywhere, sized for ``stream`` (sequences get their lengths)."""
     from rosbags.interfaces import Nodetype
 
@@ -159,7 +167,9 @@ def _prototype(store: Any, msgtype: str, stream: Stream) -> Any:
         msg = _set(msg, "orientation.w", 1.0)
     if msgtype == "geometry_msgs/msg/PoseStamped" and not stream.has("qw"):
         msg = _set(msg, "pose.orientation.w", 1.0)
-    msg = _set(msg, "header.frame_id", "palletrone_frd" if msgtype != "geometry_msgs/msg/PoseStamped" else "ned")
+    if hasattr(msg, "header"):
+        world, body = FRAME_IDS[frame]
+        msg = _set(msg, "header.frame_id", world if msgtype == "geometry_msgs/msg/PoseStamped" else body)
     return msg
 
 
@@ -173,8 +183,8 @@ class _Rows:
     """Serialized messages of ``msgtype`` for any samples of ``stream``: the prototype serialized once by rosbags,
     its layout computed, and each requested sample's numbers written into a copy at their fixed offsets."""
 
-    def __init__(self, store: Any, stream: Stream, msgtype: str, ros1: bool) -> None:
-        proto = _prototype(store, msgtype, stream)
+    def __init__(self, store: Any, stream: Stream, msgtype: str, ros1: bool, frame: str = "NED/FRD") -> None:
+        proto = _prototype(store, msgtype, stream, frame)
         raw = bytes(store.serialize_ros1(proto, msgtype) if ros1 else store.serialize_cdr(proto, msgtype))
         self.raw = np.frombuffer(raw, np.uint8)
         self.layout = compute_layout(store, msgtype, raw, "ros1" if ros1 else "cdr")
@@ -189,8 +199,9 @@ class _Rows:
         rows = np.tile(self.raw, (n, 1))
         sec = np.floor_divide(t, 1_000_000_000)
         nsec = t - sec * 1_000_000_000
-        _put(rows, layout.leaves["header.stamp.sec"], sec.astype("<i4"))
-        _put(rows, layout.leaves["header.stamp.nanosec"], nsec.astype("<u4"))
+        if "header.stamp.sec" in layout.leaves:  # a type without a header (std_msgs/Float64) has the log time only
+            _put(rows, layout.leaves["header.stamp.sec"], sec.astype("<i4"))
+            _put(rows, layout.leaves["header.stamp.nanosec"], nsec.astype("<u4"))
         for ch, path in self.fields.items():
             vals = stream[ch][idx] if ch in stream.channels else np.full(n, np.nan)
             if path.endswith("]"):
@@ -215,28 +226,55 @@ def _put(rows: NDArray[np.uint8], leaf: Any, vals: NDArray[Any]) -> None:
     rows[:, leaf.offset:leaf.offset + size] = np.ascontiguousarray(vals).view(np.uint8).reshape(-1, size)
 
 
+def in_frame(stream: Stream, frame: str) -> Stream:
+    """``stream`` (world NED / body FRD) with its vectors and attitude in ``frame`` (``"NED/FRD"``: itself;
+    ``"ENU/FLU"``: world ENU, body FLU), for writing only: the loaders' conversion to NED/FRD
+    (:func:`~palletrone_logs.mapping.convert_frames`) is its own inverse, so it converts this way too."""
+    if frame == "NED/FRD":
+        return stream
+    if frame != "ENU/FLU":
+        raise ValueError(f"frame must be 'NED/FRD' or 'ENU/FLU', got {frame!r}")
+    cols = convert_frames(stream.name, {c: stream[c] for c in stream.channels}, "ENU", "FLU")
+    return Stream(stream.name, stream.t_ns, np.column_stack([cols[c] for c in stream.channels]), stream.channels,
+                  stream.provenance)
+
+
 def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False,
-              inputs: Iterable[str | Path | None] = ()) -> Path:
+              inputs: Iterable[str | Path | None] = (), layout: Mapping[str, tuple[str, str]] | None = None,
+              frame: str = "NED/FRD", log_times: Mapping[str, NDArray[np.int64]] | None = None) -> Path:
     """Write ``log`` as a ROS log chosen by suffix: ``.mcap`` (ROS 2), ``.db3`` (rosbag2 sqlite3), ``.bag`` (ROS 1).
 
     ``compress``: zstd chunks for MCAP, lz4 chunks for ROS 1 (sqlite3 stays uncompressed). ``inputs``: files the
-    output must not be (see :func:`atomic_path`)."""
+    output must not be (see :func:`atomic_path`). ``layout``: stream -> (topic, message type), default
+    :data:`~palletrone_logs.mapping.PROJECT_TOPICS` (streams it leaves out are not written). ``frame``: the frames
+    the messages are written in, ``"NED/FRD"`` or ``"ENU/FLU"`` (:func:`in_frame`). ``log_times``: per stream,
+    (N,) int64 ns log (receive) times of its samples when they are not the header stamps (a pose stamped with its
+    capture time, received later); messages are written in log-time order."""
     target = Path(out)
     kind = ROS_SUFFIXES.get(target.suffix.lower())
     if kind is None:
         raise OutputError(target, f"unknown output suffix {target.suffix!r}; use .mcap, .db3 or .bag")
     ros1 = kind == "rosbag1"
     store = _typestore(ros1)
-    topics: list[tuple[str, str, _Rows]] = []
+    topics: list[tuple[str, str, Any]] = []  # (topic, type, rows of its messages: _Rows, or _Blob for metadata)
     times: list[NDArray[np.int64]] = []
+    chosen = PROJECT_TOPICS if layout is None else layout
+    received = log_times or {}
     for name, stream in log.items():
-        if len(stream) == 0:
+        if len(stream) == 0 or name not in chosen:
             continue
-        topic, msgtype = PROJECT_TOPICS[name]
-        if np.any(stream.t_ns < 0):
+        topic, msgtype = chosen[name]
+        t_log = np.asarray(received.get(name, stream.t_ns), dtype=np.int64)
+        if t_log.shape != stream.t_ns.shape:
+            raise ValueError(f"log_times[{name!r}]: {t_log.shape[0]} times for {len(stream)} samples")
+        if np.any(stream.t_ns < 0) or np.any(t_log < 0):
             raise OutputError(target, f"stream {name!r} has negative times; ROS logs need t_ns >= 0")
-        topics.append((topic, msgtype, _Rows(store, stream, msgtype, ros1)))
-        times.append(np.asarray(stream.t_ns))
+        topics.append((topic, msgtype, _Rows(store, in_frame(stream, frame), msgtype, ros1, frame)))
+        times.append(t_log)
+    if log.metadata.attributes:  # the log's attributes, first (at the earliest time)
+        t_meta = min((int(t.min()) for t in times if len(t)), default=0)
+        topics.insert(0, (METADATA_TOPIC, METADATA_TYPE, _metadata_rows(store, log, ros1)))
+        times.insert(0, np.array([t_meta], dtype=np.int64))
     all_t = np.concatenate(times) if times else np.zeros(0, np.int64)
     starts = np.cumsum([0, *(len(t) for t in times)])  # where each topic's samples begin in all_t
     order = np.argsort(all_t, kind="stable")  # the messages in time order (a topic's own order on equal stamps)
@@ -275,12 +313,31 @@ def write_ros(log: FlightLog, out: str | Path, *, compress: bool = False,
     return target
 
 
+class _Blob:
+    """The rows of a one-message topic whose message is already serialized (the metadata)."""
+
+    def __init__(self, raw: bytes) -> None:
+        self.raw = np.frombuffer(raw, np.uint8)
+
+    def rows(self, idx: slice | NDArray[np.int64]) -> NDArray[np.uint8]:
+        return np.tile(self.raw, (len(np.arange(1)[idx]), 1))
+
+
+def _metadata_rows(store: Any, log: FlightLog, ros1: bool) -> Any:
+    """The :data:`METADATA_TOPIC` message of ``log``'s attributes (a JSON object of strings, later keys winning)."""
+    import json
+
+    msg = store.types[METADATA_TYPE](data=json.dumps(dict(log.metadata.attributes), sort_keys=False))
+    raw = store.serialize_ros1(msg, METADATA_TYPE) if ros1 else store.serialize_cdr(msg, METADATA_TYPE)
+    return _Blob(bytes(raw))
+
+
 WRITE_BLOCK = 1 << 16
 """Messages serialized at a time: the writer holds one block's messages (~20 MB), not the whole log's (a
 10-minute 1 kHz flight's are ~0.75 GB, twice over as rows and as bytes)."""
 
 
-def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, _Rows]], all_t: NDArray[np.int64],
+def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, Any]], all_t: NDArray[np.int64],
                starts: NDArray[np.int64], order: NDArray[np.int64]) -> None:
     """Write every message in ``order`` (indexes into ``all_t``, the topics' stamps one after another from
     ``starts``), serialized a block at a time."""

@@ -4,6 +4,7 @@ with other parameters, and analyse stability.
 Commands::
 
     palletrone-replay simulate SCENARIO -o FILE [--format mcap|db3|bag] [--seed N] [--duration S] [--set K=V ...]
+    palletrone-replay simulate random --seed N -o FILE [--format mcap|db3|bag] [--layout project|generic]
     palletrone-replay estimate LOG [--topics F] [--set K=V ...] [-o OUT.parquet | --json]
     palletrone-replay whatif LOG --set K=V ... [-o OUT] [--json]
     palletrone-replay analyze [--set K=V ...] [--json] [--plots DIR]
@@ -88,10 +89,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("simulate", help="closed-loop simulation of a scenario, written as a flight log")
-    p.add_argument("scenario", choices=list(SCENARIOS))
+    p.add_argument("scenario", choices=[*SCENARIOS, "random"],
+                   help="a scenario, or 'random': a flight drawn from documented ranges by --seed "
+                        "(replay.randomflight)")
     p.add_argument("-o", "--output", required=True, help="output log (.mcap, .db3 or .bag)")
-    p.add_argument("--format", choices=["mcap", "db3", "bag"], help="output format (default: by the suffix)")
-    p.add_argument("--seed", type=count, default=0, help="sensor-noise seed (default 0)")
+    p.add_argument("--format", choices=["mcap", "db3", "bag"],
+                   help="output format (default: by the suffix; for 'random' without one, the draw's)")
+    p.add_argument("--layout", choices=["project", "generic"],
+                   help="'random' only: the project's topics (NED/FRD) or generic ROS 2 ones (ENU/FLU, with a topic "
+                        "map beside the log); default: the draw's")
+    p.add_argument("--seed", type=count, default=0, help="sensor-noise seed; for 'random' the flight's (default 0)")
     p.add_argument("--duration", type=number(0.0, low_open=True, high=MAX_DURATION_S, unit="seconds"),
                    help=f"seconds, at most {MAX_DURATION_S:g} (default: the scenario's own)")
     p.add_argument("--compress", action="store_true", help="compressed chunks (MCAP zstd, ROS 1 lz4)")
@@ -133,6 +140,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from replay.scenarios import get_scenario
     from replay.simlog import run_scenario, to_flight_log
 
+    if args.scenario == "random":
+        return cmd_simulate_random(args)
+    if args.layout is not None:
+        raise ParameterError("--layout is an option of 'simulate random' (a scenario is written in the project's "
+                             "topics)")
     out = Path(args.output)
     fmt = args.format or out.suffix.lower().lstrip(".")
     if fmt not in ("mcap", "db3", "bag"):
@@ -158,6 +170,24 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     write(log, out, compress=args.compress, inputs=[args.profile])
     print(f"wrote {out}: {sc.name}, {steps} control steps ({steps / params.loop.rate_hz:.1f}"
           f" s at {params.loop.rate_hz:g} Hz), {log.message_count} samples in {len(log)} streams")
+    return clikit.EXIT_OK
+
+
+def cmd_simulate_random(args: argparse.Namespace) -> int:
+    """``simulate random``: draw the flight of ``--seed``, print every draw, simulate it and write it."""
+    from replay.randomflight import describe, write_random
+
+    if args.log_rate is not None:
+        raise ParameterError("--log-rate: a random flight draws its log rates (see replay.randomflight)")
+    files = write_random(args.seed, args.output, duration=args.duration, base=load_profile(args.profile),
+                         layout=args.layout, fmt=args.format, overrides=args.set or [], compress=args.compress,
+                         inputs=[args.profile])
+    spec = files.spec
+    print(f"wrote {files.log}: random flight {spec.seed}, {spec.duration_s:.2f} s at {spec.timing.loop_rate_hz:g} "
+          f"Hz, {files.messages} samples")
+    if files.topics is not None:
+        print(f"wrote {files.topics}: its topic map (load the flight with --topics {files.topics})")
+    print(describe(spec))
     return clikit.EXIT_OK
 
 

@@ -26,7 +26,10 @@ sample (their states held over it) and a warning names the gaps. Timing jitter n
 stepped per sample at the mean interval has, in time, the bandwidth it was designed for (the jitter averages out over
 the filter's time constant; tested with ±20 % jitter). When the flight's rate is within :data:`SAME_RATE` of the
 profile's ``loop.rate_hz`` the profile's is used unchanged (a 1 kHz log replays bit for bit as before); otherwise
-a warning says which rate was used.
+a warning says which rate was used. A measured rate within :data:`SAME_RATE` of a whole number of Hz is taken as that
+whole number: the mean interval of jittered stamps is off by up to the jitter of the two end stamps over the N
+intervals (a 200 Hz controller's 8 s log with 10 % jitter measures 200.0027 Hz), while controllers run at whole
+rates; the replay then reproduces the on-board estimate, not a filter 1e-5 off in bandwidth.
 """
 
 from __future__ import annotations
@@ -116,12 +119,13 @@ def flight_clock(t_ns: IntArray, profile_hz: float, stream: str = "imu") -> Flig
     measured = 1e9 / mean if mean > 0 else profile_hz
     jitter = float(np.std(regular) / mean) if mean > 0 else 0.0
     warnings: list[str] = []
+    whole = float(round(measured))
     if abs(measured / profile_hz - 1.0) <= SAME_RATE:
         rate = float(profile_hz)
     else:
-        rate = float(measured)
+        rate = whole if whole >= 1.0 and abs(measured / whole - 1.0) <= SAME_RATE else float(measured)
         warnings.append(f"{stream} recorded at {measured:.4g} Hz, not the profile's loop.rate_hz {profile_hz:g} Hz: "
-                        f"the replay's filters are discretized at the log's {measured:.4g} Hz")
+                        f"the replay's filters are discretized at the log's {rate:.6g} Hz")
     n_gaps = int(gap.sum())
     largest = float(dt[gap].max()) * 1e-9 if n_gaps else 0.0
     if n_gaps:

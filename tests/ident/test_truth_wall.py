@@ -32,10 +32,14 @@ PAPER = load_profile("paper")
 TRUTH = re.compile(r"_truth\b|\.vehicle\b(?!\.(rotors|gravity)\b)")
 # Modules allowed to read truth, each with why. Everything else under replay/ and ident/ must not.
 ALLOWED = {
-    "ident/compare.py": "scores the estimators (RMSE against human_wrench_truth, cargo spans from mass_truth)",
-    "ident/score.py": "scores the identification (accuracy.* figures of regress)",
+    "ident/compare.py": "scores the estimators (RMSE against human_wrench_truth, cargo spans from mass_truth) and "
+                        "names the disturbance score against external_wrench_truth (computed by ident/score.py)",
+    "ident/score.py": "scores the identification (accuracy.* figures of regress) and the disturbance spans against "
+                      "external_wrench_truth",
     "replay/flight.py": "cleans the truth streams with the others so that the scorers see them on the same stamps",
     "replay/simlog.py": "the simulator writes the truth streams",
+    "replay/randomflight.py": "draws a random flight's simulated plant (vehicle.*) and writes its truth streams and "
+                              "its spec (the truth of every draw, for scoring)",
     "replay/plant.py": "the simulated plant is built from vehicle.*",
     "replay/whatif.py": "the what-if's simulated plant is built from vehicle.* (its CoM turns the re-simulation's "
                         "CoM path into the body origin's)",
@@ -67,8 +71,10 @@ def _same(a: object, b: object, path: str = "") -> None:
                                   "wind-gust-2s.db3", "exp2-pulley.mcap", "exp2-pulley.bag"])
 def test_identification_is_the_same_without_truth(name: str) -> None:
     log = load(sample_path(name))
-    assert "human_wrench_truth" in log and "mass_truth" in log  # the check means something only with truth
+    # the check means something only with truth
+    assert {"human_wrench_truth", "external_wrench_truth", "mass_truth"} <= set(log)
     bare = _without_truth(log)
+    assert not any(n.endswith("_truth") for n in bare) and len(bare) == len(log) - 3
     _same(jsonable(identify(log, PAPER, ignore_quality=True)), jsonable(identify(bare, PAPER, ignore_quality=True)))
 
 
@@ -84,6 +90,18 @@ def test_replay_and_estimators_are_the_same_without_truth() -> None:
     np.testing.assert_array_equal(a.series[est_cols].to_numpy(), b.series[est_cols].to_numpy())
     # the estimators agree with each other identically: the agreement needs no truth
     _same(jsonable(a.summary.to_json()["agreement"]), jsonable(b.summary.to_json()["agreement"]))
+
+
+def test_disturbances_are_the_same_without_truth() -> None:
+    # wind-gust: a gust at the CoM, flagged; the flagged spans do not depend on external_wrench_truth, only their
+    # score does (and it is absent without the truth)
+    log = load(sample_path("wind-gust.mcap"))
+    assert "external_wrench_truth" in log
+    a = compare_flight(FlightAnalysis(log, PAPER), None, ("dob",), ignore_quality=True).report
+    b = compare_flight(FlightAnalysis(_without_truth(log), PAPER), None, ("dob",), ignore_quality=True).report
+    assert len(a["disturbances"]) == 1
+    _same(jsonable(a["events"]), jsonable(b["events"]))
+    assert a["disturbance_score"] is not None and b["disturbance_score"] is None
 
 
 def test_no_estimation_module_names_truth() -> None:
