@@ -309,8 +309,8 @@ def tiled(su: ukf.UkfSetup, samples: int) -> ukf.UkfSetup:
     def tile(a: NDArray[Any]) -> NDArray[Any]:
         return np.ascontiguousarray(np.concatenate([a] * reps)[:samples])
 
-    return dataclasses.replace(su, u=tile(su.u), z_imu=tile(su.z_imu), z_pose=tile(su.z_pose),
-                               pose_new=tile(su.pose_new))
+    return dataclasses.replace(su, u=tile(su.u), f_imu=tile(su.f_imu), gyro=tile(su.gyro), position=tile(su.position),
+                               euler=tile(su.euler), pose_new=tile(su.pose_new))
 
 
 def deviation(X: FloatArray, X_ref: FloatArray) -> float:

@@ -28,17 +28,23 @@ def _lighter(c: tuple[int, int, int]) -> tuple[int, int, int]:
     return ((r + 2 * 255) // 3, (g + 2 * 255) // 3, (b + 2 * 255) // 3)
 
 
+def _darker(c: tuple[int, int, int]) -> tuple[int, int, int]:
+    r, g, b = c
+    return (r // 2, g // 2, b // 2)
+
+
 def review_layout(p: Paths, replayed_reference: bool = False) -> rrb.Container:
-    """3D scene beside the human force (DOB Eq. 8 in channel colours, truth lighter), the
-    trajectory against its reference (the replayed admittance reference when the log has none), and roll/pitch (held
-    at zero by a fully-actuated vehicle)."""
+    """3D scene beside the human force (DOB Eq. 8 in channel colours, the best post-flight estimate darker, truth
+    lighter), the trajectory against its reference (the replayed admittance reference when the log has none), and
+    roll/pitch (held at zero by a fully-actuated vehicle)."""
     force: dict[Any, Any] = {p("estimators", c, "dob"): rr.SeriesLines(colors=[rgb]) for c, rgb in CHANNEL_RGB.items()}
+    force |= {p("estimators", c, "best"): rr.SeriesLines(colors=[_darker(rgb)]) for c, rgb in CHANNEL_RGB.items()}
     force |= {p("estimators", c, "truth"): rr.SeriesLines(colors=[_lighter(rgb)]) for c, rgb in CHANNEL_RGB.items()}
     ref = p("estimators", "replayed_reference") if replayed_reference else p("signals", "reference", "position")
     return rrb.Horizontal(
         rrb.Spatial3DView(name="3D scene (world NED)", origin=p("world")),
         rrb.Vertical(
-            rrb.TimeSeriesView(name="Human force at the handle (N, body FRD): DOB (Eq. 8) vs truth",
+            rrb.TimeSeriesView(name="Human force at the handle (N, body FRD): DOB (Eq. 8), post-flight best, truth",
                                origin=p("estimators"), contents=list(force), overrides=force),
             rrb.TimeSeriesView(name="Position vs reference (m, world NED)", origin=p("signals"),
                                contents=[p("signals", "pose", "position"), ref]),
@@ -50,9 +56,15 @@ def review_layout(p: Paths, replayed_reference: bool = False) -> rrb.Container:
 
 
 def estimators_layout(p: Paths) -> rrb.Container:
-    """One plot per channel of the human wrench: every estimator beside the truth."""
+    """One plot per channel of the human wrench: every estimator (the best post-flight one as ``best``) beside the
+    truth; and the external wrench, the best post-flight estimate's beside the on-board DOB's (when logged)."""
+    external = [rrb.TimeSeriesView(name=f"External {part} ({unit}, body FRD): post-flight best vs on-board DOB",
+                                   origin=p(), contents=[p("estimators", "external", "best", part),
+                                                         p("signals", "onboard_estimate", f"dob_{part}")])
+                for part, unit in (("force", "N"), ("torque", "N·m"))]
     return rrb.Grid(
         *[rrb.TimeSeriesView(name=f"{c} ({UNITS[c]}, body FRD)", origin=p("estimators", c)) for c in CHANNELS],
+        *external,
         grid_columns=2,
         name="Estimators",
     )

@@ -8,6 +8,14 @@ Estimators are kept as a generic mapping ``name -> EstimatorSeries`` (the human 
 body FRD), whatever produced them: ``ident.compare.compare_flight`` when that module exists (its ``series`` table has
 ``t_ns`` and ``<name>_fx``, ``<name>_fy``, ``<name>_fz``, ``<name>_tz``), else the DOB replay of
 ``replay.estimate.estimate`` alone.
+
+The review's comparison runs :data:`REVIEW_ESTIMATORS`: the paper's DOB, the residual KF, the UKF, the momentum
+observer and the **best post-flight estimate** (:mod:`ident.best`, ``zero-phase``), kept apart as
+:class:`BestEstimate` — the human wrench and the external one, labelled "post-flight best (zero-phase)" — not as one
+more series. The other post-flight estimates (``dob-id``, ``kf-rts``) are ``palletrone-ident compare``'s: on a
+10-minute 1 kHz flight each costs ~0.3 s more to log at the IMU's rate, and both ~0.3 s more to compute, beyond the
+~1 s the review may grow by; the best one is the residual the identification computes anyway, low-passed, and is
+logged at :data:`BEST_RATE_HZ` (it has nothing above its ≤ 10 Hz cut-off).
 """
 
 from __future__ import annotations
@@ -35,6 +43,11 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 T = TypeVar("T")
 CHANNELS = ("fx", "fy", "fz", "tz")  # the human wrench at the handle: force N (body FRD), yaw torque N·m
+REVIEW_ESTIMATORS = ("dob", "kf", "ukf", "momentum", "zero-phase")
+"""The estimators the review compares (see the module docstring); the last is :data:`ident.best.BEST_ESTIMATOR`."""
+BEST_RATE_HZ = 100.0
+"""Hz: the best post-flight estimate is logged at most this often (every k-th IMU sample): it is low-passed at 10 Hz
+or below (``ident.estimators.postflight.CUTOFF_HZ``), 4th-order both ways, so nothing above 50 Hz is lost."""
 
 
 @dataclass(frozen=True)
@@ -49,10 +62,27 @@ class EstimatorSeries:
     values: FloatArray
 
 
+@dataclass(frozen=True)
+class BestEstimate:
+    """The best post-flight estimate (:mod:`ident.best`), thinned to :data:`BEST_RATE_HZ`.
+
+    estimator : the estimator it is (``zero-phase``); label : how the review names it ("post-flight best (…)")
+    human : the human wrench ``fx fy fz`` N, ``tz`` N·m, body FRD (N, 4)
+    external : the external wrench ``[E_f, E_t]`` (N, 6), N and N·m about the CoM, body FRD: what the identified
+        dynamics leave unexplained (the cargo is in the mass, not in it)
+    """
+
+    estimator: str
+    label: str
+    human: EstimatorSeries
+    external: EstimatorSeries
+
+
 @dataclass
 class Estimators:
     """``series``: name -> estimate (``dob`` first); ``truth``: the logged ``human_wrench_truth`` on its own stamps, or
-    ``None``; ``report``: ``compare_flight``'s report when it ran; ``source``: what produced the series."""
+    ``None``; ``report``: ``compare_flight``'s report when it ran; ``source``: what produced the series; ``best``: the
+    best post-flight estimate (``None`` when it could not be computed: ``notes`` say why)."""
 
     series: dict[str, EstimatorSeries]
     truth: EstimatorSeries | None
@@ -60,6 +90,7 @@ class Estimators:
     source: str
     notes: list[str] = field(default_factory=list)
     rows: list[dict[str, Any]] | None = field(default=None, repr=False)  # comparison_rows(), once computed
+    best: BestEstimate | None = None
 
 
 @dataclass
@@ -177,7 +208,8 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
     # prepare() has gated the log: the comparison need not run the quality checks again (when it takes the flag),
     # and only the estimators' human wrenches are shown
     accepted = inspect.signature(fn).parameters
-    kwargs = {k: v for k, v in (("quality_checked", True), ("keep_outputs", False)) if k in accepted}
+    kwargs = {k: v for k, v in (("quality_checked", True), ("keep_outputs", False),
+                                ("estimators", REVIEW_ESTIMATORS)) if k in accepted}
     try:
         result = fn(flight, None, **kwargs)
         report = dict(result.report)
@@ -197,8 +229,33 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
                           [f"estimator comparison failed ({err}): DOB replay only"])
     first = {"dob": series.pop("dob")} if "dob" in series else {"dob": dob_series(est)}  # the paper's DOB first
     series = {**first, **series}
+    notes: list[str] = []
+    best = best_of(flight, series, notes, strict)
     release_free_memory()
-    return Estimators(series, truth_series(log), report, "ident.compare.compare_flight")
+    return Estimators(series, truth_series(log), report, "ident.compare.compare_flight", notes, best=best)
+
+
+def best_of(flight: FlightAnalysis, series: dict[str, EstimatorSeries], notes: list[str],
+            strict: bool = False) -> BestEstimate | None:
+    """The best post-flight estimate of ``flight`` (:func:`ident.best.best_estimate`, computed once per flight: the
+    identification's and the comparison's), thinned to :data:`BEST_RATE_HZ`; its series is taken out of ``series``
+    (shown as the best, not twice). ``None`` (with a note) when it cannot be computed."""
+    try:
+        from ident.best import BEST_ESTIMATOR, best_estimate, best_label
+    except ImportError:
+        return None
+    series.pop(BEST_ESTIMATOR, None)
+    try:
+        out = best_estimate(flight)
+    except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:
+        if strict:
+            raise
+        notes.append(f"no best post-flight estimate: {err}")
+        return None
+    k = max(1, int(np.floor(flight.clock.rate_hz / BEST_RATE_HZ)))
+    t = np.asarray(out.t_ns[::k])
+    return BestEstimate(BEST_ESTIMATOR, best_label(BEST_ESTIMATOR), EstimatorSeries(t, np.asarray(out.human[::k])),
+                        EstimatorSeries(t, np.asarray(out.wrench[::k])))
 
 
 def compute_identification(log: FlightLog | FlightAnalysis, params: Params | None) -> Identification:
@@ -330,7 +387,10 @@ def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:
     against = "truth" if ref is not None else "dob"
     if ref is None:
         ref = ests.series.get("dob")
-    for name, s in ests.series.items():
+    items = [(name, s, name) for name, s in ests.series.items()]
+    if ests.best is not None:  # named "best" in the table; its figures are its estimator's in the report
+        items.append(("best", ests.best.human, ests.best.estimator))
+    for name, s, reported_as in items:
         row: dict[str, Any] = {"name": name, "against": against}
         errs: dict[str, float | None] = {}
         for i, ch in enumerate(CHANNELS):
@@ -341,7 +401,7 @@ def comparison_rows(ests: Estimators) -> list[dict[str, Any]]:
             d = s.values[:, i] - r
             fin = np.isfinite(d)
             errs[ch] = float(np.sqrt(np.mean(d[fin] ** 2))) if fin.any() else None
-        rep = (ests.report or {}).get("estimators", {}).get(name, {}) if ests.report else {}
+        rep = (ests.report or {}).get("estimators", {}).get(reported_as, {}) if ests.report else {}
         if against == "truth":  # the comparison's own figures (after its settling time) when it ran
             reported = {**(rep.get("rmse_N") or {}), **(rep.get("rmse_Nm") or {})}
             errs.update({ch: _scalar(reported[ch]) for ch in CHANNELS if ch in reported})

@@ -20,8 +20,13 @@ Entity tree (``ROOT`` is ``/`` or, from the Rerun importer, ``/<--entity-path-pr
       onboard_estimate/dob_force  …/dob_torque  …/human   N, N·m, body FRD
       reference/position  reference/yaw    m world NED, rad
       human_wrench_truth/force  …/torque   N at the handle, N·m about the CoM, body FRD
+      external_wrench_truth/force …/torque  N, N·m about the CoM, body FRD: what is not the human's (simulation)
       mass_truth/mass  battery/voltage     kg, V
     estimators/<fx|fy|fz|tz>/<name>      Scalars: each estimator's human wrench (N, N·m, body FRD); …/truth if logged
+    estimators/<fx|fy|fz|tz>/best        Scalars: the best post-flight estimate of it ("post-flight best (zero-phase)",
+                                           ident.best; at most 100 Hz: it is low-passed at <= 10 Hz)
+    estimators/external/best/force  …/torque   Scalars: its external wrench [E_f, E_t] (N, N·m about the CoM, body FRD;
+                                           the cargo is in the identified mass, not in it)
     estimators/replayed_reference        Scalars: the admittance reference replayed from the DOB (m, world NED)
     ident/mass/segments                  Scalars: identified mass per segment (a step: each segment's start and end)
     ident/mass/<route>                   Scalars: the same per route (force_balance, dob_bias, vertical_ls)
@@ -82,13 +87,14 @@ GROUP_NAMES: dict[str, tuple[str, ...]] = {
     "onboard_estimate": ("dob_force", "dob_torque", "human"),
     "reference": ("position", "yaw"),
     "human_wrench_truth": ("force", "torque"),
+    "external_wrench_truth": ("force", "torque"),
     "mass_truth": ("mass",),
     "battery": ("voltage",),
 }
 PALETTE = [(231, 76, 60), (39, 174, 96), (52, 120, 219), (243, 156, 18), (155, 89, 182), (26, 188, 156),
            (127, 140, 141), (211, 84, 0)]
 ESTIMATOR_COLORS = {"truth": (240, 240, 240), "dob": (231, 76, 60), "kf": (52, 120, 219), "ukf": (39, 174, 96),
-                    "momentum": (243, 156, 18)}
+                    "momentum": (243, 156, 18), "best": (155, 89, 182)}
 
 
 @dataclass(frozen=True)
@@ -217,7 +223,8 @@ def saturation(thrust: FloatArray, servo: FloatArray, rot: Any, tol: float = 1e-
 
 
 def log_estimators(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
-    """``estimators/<channel>/<name>`` for every estimator and the truth; returns samples per entity."""
+    """``estimators/<channel>/<name>`` for every estimator and the truth, ``estimators/<channel>/best`` and
+    ``estimators/external/best/{force,torque}`` for the best post-flight estimate; returns samples per entity."""
     counts: dict[str, int] = {}
     ests = data.estimators
     if ests is None:
@@ -233,6 +240,18 @@ def log_estimators(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Re
                 continue
             path = paths("estimators", ch, name)
             counts[path] = scalars(rec, clock, path, s.t_ns, v, [f"{name} {ch}"], [col])
+    best = ests.best
+    if best is not None:  # beside the DOB, labelled as what it is
+        col = ESTIMATOR_COLORS["best"]
+        for i, ch in enumerate(CHANNELS):
+            path = paths("estimators", ch, "best")
+            counts[path] = scalars(rec, clock, path, best.human.t_ns, best.human.values[:, i], [f"{best.label} {ch}"],
+                                   [col])
+        for part, cols, names in (("force", slice(0, 3), ("E_f,x", "E_f,y", "E_f,z")),
+                                  ("torque", slice(3, 6), ("E_t,x", "E_t,y", "E_t,z"))):
+            path = paths("estimators", "external", "best", part)
+            counts[path] = scalars(rec, clock, path, best.external.t_ns, best.external.values[:, cols],
+                                   [f"{best.label} {n}" for n in names])
     if data.estimate is not None:
         tab = data.estimate.table
         path = paths("estimators", "replayed_reference")

@@ -42,6 +42,9 @@ def estimator_table(data: ReviewData) -> list[str]:
     for r in rows:
         lines.append(f"  {r['name']:<12}" + "".join(f"{_f(r['rmse'][c]):>10}" for c in CHANNELS)
                      + f"{_f(r['lag_s']):>9}{_f(r['us_per_sample'], '.2f'):>11}")
+    if ests.best is not None:
+        lines.append(f"  best = {ests.best.label}: the human wrench as the whole flight and its identified mass tell "
+                     f"it (ident.best)")
     lines += [f"  note: {n}" for n in ests.notes]
     return lines
 

@@ -7,9 +7,11 @@ push (Eq. 7-8), the position and velocity loops tracking the admittance referenc
 
 Method, per channel (body x, y, z and yaw), in the time domain so that a few pushes are enough:
 
-* input: the human force at the handle from the flight's own dynamics, ``m f_imu - F_p`` with the identified mass
-  (:func:`ident.mass.human_force`; truth is never read), and for yaw the Eq. (8) torque estimate replayed from the
-  log; output: the body-origin displacement along that body axis (the pose's increments
+* input: the human force at the handle and the yaw torque about the CoM, the best post-flight estimate before its
+  low-pass (:func:`ident.best.best_input`: ``m f_imu - F_p`` and ``J a + W x J W - T`` with the identified mass and
+  inertia, ``F_p``, ``T`` the measured actuators' or the command through the identified lags, static offsets
+  removed; truth is never read — the low-pass below smooths force and motion alike, one more on the force alone would
+  not); output: the body-origin displacement along that body axis (the pose's increments
   rotated into the body by its yaw; the unwrapped yaw angle for yaw). Both on a uniform ``rate_hz`` grid (the input
   averaged over the step centred on each stamp, the pose held).
 * one zero-phase low-pass (Butterworth, order 4, ``lowpass_hz``, forward and backward) smooths the force and the
@@ -135,14 +137,11 @@ def _box_average(t_ns: NDArray[np.int64], x: FloatArray, grid_ns: NDArray[np.int
 
 def _inputs(flight: FlightAnalysis, grid: NDArray[np.int64]) -> tuple[FloatArray, str]:
     """Human force (fx, fy, fz) and yaw torque about the CoM (M, 4) N, N·m body FRD on ``grid``, and their source:
-    the force from the flight's own dynamics with the identified mass (:func:`ident.mass.human_force`), the yaw
-    torque from the Eq. (8) replay (``e_t,z``, what yaw feels: a yaw torque needs J, which the force does not)."""
-    from .mass import human_force
+    the best post-flight estimate before its low-pass (:func:`ident.best.best_input`)."""
+    from .best import best_input
 
-    force, src = human_force(flight)
-    tz = flight.replay.columns("human_tz")  # the flight's one replay
-    return (_box_average(flight.t_ns, np.column_stack([force, tz]), grid),
-            f"force: {src}; yaw torque: estimate (Eq. 8)")
+    force, torque, src = best_input(flight)
+    return _box_average(flight.t_ns, np.column_stack([force, torque[:, 2]]), grid), src
 
 
 def _outputs(log: FlightLog, grid: NDArray[np.int64]) -> FloatArray:

@@ -2,7 +2,8 @@
 
     palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json] [--ignore-quality]
     palletrone-ident batch PATH... -o results.parquet [--jobs N] [--dask-scheduler ADDRESS] [--force]
-    palletrone-ident compare LOG [--topics F] [--estimators dob,kf,ukf,momentum] [--json] [-o OUT.parquet]
+    palletrone-ident compare LOG [--topics F] [--estimators dob,kf,ukf,momentum,dob-id,zero-phase,kf-rts] [--json]
+                             [-o OUT.parquet]
 
 Without LOG the bundled default flight is identified. Times in the report are seconds from the first IMU sample.
 A log with a degenerate time base, or one that fails a unit/frame quality check, is refused (exit 2, one line naming
@@ -68,9 +69,48 @@ def format_report(path: Path, rep: dict[str, Any]) -> str:
             lines.append(f"  rendered admittance {ch}: M {_f(e['M'], '.2f')} ± {_f(e['M_std'], '.2f')} {unit[0]}, "
                          f"D {_f(e['D'], '.2f')} ± {_f(e['D_std'], '.2f')} {unit[1]} (designed {e['designed_M']:g} / "
                          f"{e['designed_D']:g}{model}; fit r² {_f(e['r2'], '.2f')})")
+    hw = rep.get("human_wrench")
+    if hw:
+        lines.append(f"  human wrench ({hw['label']}) over {hw['contacts']} contact span(s), {hw['contact_s']:.1f} s"
+                     f"{_excluded(hw)}: {_pushes(hw)}")
+    dyn = rep.get("actuator_dynamics")
+    if dyn:
+        lines.append(f"  actuator lag + dead time per channel (from {dyn['source']}): {_lags(dyn['channels'])}")
     for w in rep["warnings"]:
         lines.append(f"  warning: {w}")
     return "\n".join(lines)
+
+
+def _lags(channels: dict[str, Any]) -> str:
+    """``fx 50.1 ± 0.3 + 0.0 ± 0.2 ms, …``; a channel that is not identifiable says so, never a number."""
+    parts = []
+    for ch, c in channels.items():
+        if c.get("identifiable") and c.get("tau_s") is not None and c.get("dead_time_s") is not None:
+            parts.append(f"{ch} {c['tau_s'] * 1e3:.1f} ± {_f(_ms(c.get('tau_std_s')), '.1f')} + "
+                         f"{c['dead_time_s'] * 1e3:.1f} ± {_f(_ms(c.get('dead_time_std_s')), '.1f')} ms")
+        else:
+            parts.append(f"{ch} not identifiable")
+    return ", ".join(parts)
+
+
+def _excluded(hw: dict[str, Any]) -> str:
+    return f" ({hw['excluded_s']:.1f} s flagged or disturbed left out)" if hw.get("excluded_s") else ""
+
+
+def _pushes(hw: dict[str, Any]) -> str:
+    """``fx peak 12.0 N at 1.86 s, impulse 81.1 N·s, mean 7.58 N; …`` (``-`` where not computed)."""
+    parts = []
+    for ch in ("fx", "fy", "fz", "tz"):
+        a = hw.get(ch) or {}
+        u, i = ("N·m", "N·m·s") if ch == "tz" else ("N", "N·s")
+        k, ki = ("Nm", "Nms") if ch == "tz" else ("N", "Ns")
+        parts.append(f"{ch} peak {_f(a.get(f'peak_{k}'), '.1f')} {u} at {_f(a.get('peak_t_s'), '.2f')} s, impulse "
+                     f"{_f(a.get(f'impulse_{ki}'), '.1f')} {i}, mean {_f(a.get(f'mean_push_{k}'), '.2f')} {u}")
+    return "; ".join(parts)
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else 1e3 * x
 
 
 def build_parser() -> argparse.ArgumentParser:

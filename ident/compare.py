@@ -1,11 +1,13 @@
 """``palletrone-ident compare``: the paper's DOB against the estimators a reviewer would name, on the same flight.
 
-    palletrone-ident compare [LOG] [--topics F] [--profile P] [--set K=V ...] [--estimators dob,kf,ukf,momentum]
+    palletrone-ident compare [LOG] [--topics F] [--profile P] [--set K=V ...]
+                             [--estimators dob,kf,ukf,momentum,dob-id,zero-phase,kf-rts]
                              [--json] [-o OUT.parquet] [--ignore-quality] [--debug]
 
 Without LOG the bundled default flight is compared. Estimators: see :mod:`ident.estimators` (``dob``, ``kf``,
-``kf-res-noise``, ``kf-vel-dob``, ``kf-vel-noise``, ``ukf``, ``ukf-dm``, ``momentum``). An estimator whose input stream
-is missing gets an ``error`` naming the stream; the others still run. An ``imu`` with a degenerate time base (one
+``kf-res-noise``, ``kf-vel-dob``, ``kf-vel-noise``, ``ukf``, ``ukf-dm``, ``momentum``, and the post-flight ``dob-id``,
+``zero-phase``, ``kf-rts``; the default set is :data:`ident.estimators.DEFAULT_ESTIMATORS`). An estimator whose input
+stream is missing gets an ``error`` naming the stream; the others still run. An ``imu`` with a degenerate time base (one
 sample, every stamp equal, reversed, under 1 s) and a log failing a unit/frame quality check are refused with our
 error, as ``palletrone-ident`` does (:mod:`ident.gate`; ``--ignore-quality`` runs the latter anyway).
 
@@ -22,7 +24,17 @@ gives, over the flight after ``settle_s`` (0.5 s, the filters' start-up):
   contact-free stretches;
 * ``false_force_loading_N`` / ``_Nm``: the largest |estimate - truth| (|estimate| without truth) within 2 s after
   a cargo loading event;
-* ``us_per_sample``: the estimator's own wall time per IMU sample (numba loops compiled before timing).
+* ``us_per_sample``: the estimator's own wall time per IMU sample (numba loops compiled before timing);
+* ``flagged``: the fractions of those samples the estimator flags itself (the post-flight estimates:
+  ``extra['edge']``, a smoother's start-up at either end; ``extra['cargo_event']``, within 0.5 s of a mass segment
+  boundary, where the mass is changing; ``any``: either), ``None`` for one that flags nothing; ``rmse_unflagged_N`` /
+  ``_Nm``: the RMSE over the samples it does not flag. ``rmse_N`` / ``_Nm`` are over *every* sample after
+  ``settle_s``, flagged ones included, the same samples for every estimator.
+
+``best``: the best post-flight estimate (:mod:`ident.best`: ``estimator``, ``label``, ``rule``), the one the review
+shows beside the DOB and ``palletrone-ident`` takes its push statistics from. ``warnings`` include what the
+post-flight estimates say about their limits (a segment whose identified mass was uncertain and fell back to the
+nominal, static offsets that could not be removed), once for every estimator saying it.
 
 No contact: the truth's force < 0.3 N and torque < 0.1 N·m, 0.5 s away from any contact; without truth,
 ``ident.mass.quiet_mask`` on the DOB. Cargo: ``mass_truth`` (> m̄ + 0.1 kg; loading = a step up of >= 0.3 kg); without
@@ -34,6 +46,15 @@ object ``palletrone-ident`` reports and the review shows; ``disturbances`` is it
 external wrench is not one a person at the handle makes — a force without the moment about the CoM that ᴮp_h would
 give it (Eq. 2), e.g. a gust at the CoM, a tether, a cargo weight being set down, or a vertical force at the CoM that
 reverted within a few seconds (see :mod:`ident.events` for the rules).
+
+``disturbance_score``: when the log has ``external_wrench_truth`` (a simulated flight: every force the simulator
+applies apart from the person's at the handle, cargo excluded), the disturbance list scored against it
+(:func:`ident.score.score_disturbances`): a *true span* is a stretch where the external force is at least 3 N for at
+least 0.3 s (from 0.5 s on, the detector's thresholds); a flagged span matching a true span (overlapping it widened by
+0.2 s) is a true positive, else a false alarm; ``precision`` = true positives / flagged spans (``None`` when none was
+flagged), ``recall`` = true spans hit / true spans (``None`` when the truth has none), with the counts
+(``true_spans``, ``flagged``, ``true_positives``, ``false_alarms``, ``hits``, ``misses``), the true spans and the rule.
+``None`` when the log has no such truth.
 
 The result is typed: :class:`ComparisonReport` (one :class:`EstimatorFigures` per estimator); its
 :meth:`~ComparisonReport.to_json` is the ``--json`` object, made strict JSON only at the command line's edge
@@ -64,6 +85,7 @@ from palletrone_logs.samples import default_flight
 from replay.flight import FlightAnalysis
 from replay.params import Params, apply_overrides, load_profile
 
+from .best import BEST_ESTIMATOR, best_label
 from .estimators import (
     DEFAULT_ESTIMATORS,
     ESTIMATORS,
@@ -76,6 +98,7 @@ from .estimators import (
 )
 from .events import Disturbance, EventTimeline, flight_events
 from .events import dilate as _dilate
+from .score import DisturbanceScore, disturbance_score
 
 PROG = "palletrone-ident compare"
 FloatArray = NDArray[np.float64]
@@ -86,6 +109,10 @@ CONTACT_FORCE_N, CONTACT_TORQUE_NM, CONTACT_GUARD_S = 0.3, 0.1, 0.5
 LAG_MAX_S, LAG_SMOOTH_S = 0.5, 0.05
 NOISE_HZ = 5.0
 LOADING_WINDOW_S = 2.0
+FLAGS = ("edge", "cargo_event")
+"""The per-sample flags an estimator's ``extra`` may carry (1 = flagged): the figures count them (``flagged``)."""
+BEST_RULE = ("the zero-phase post-flight estimate for every flight (ident.best): the better smoother on most flights "
+             "measured, no lag, a third of kf-rts's cost")
 
 Channels = dict[str, float | None]
 """A figure per channel: ``fx``, ``fy``, ``fz`` (N) or ``tz`` (N·m), body FRD; ``None`` where not computed."""
@@ -117,6 +144,9 @@ class EstimatorFigures:
     us_per_sample: float | None = None
     seconds: float | None = None
     notes: dict[str, object] = field(default_factory=dict)
+    flagged: dict[str, float] | None = None
+    rmse_unflagged_N: Channels | None = None
+    rmse_unflagged_Nm: Channels | None = None
 
     def to_json(self) -> dict[str, Any]:
         """The estimator's object in ``estimators`` of ``compare --json``."""
@@ -130,7 +160,10 @@ class EstimatorFigures:
                    noise_N=dict(self.noise_N), noise_Nm=dict(self.noise_Nm),
                    false_force_loading_N=None if ffl_n is None else dict(ffl_n),
                    false_force_loading_Nm=None if ffl_nm is None else dict(ffl_nm),
-                   us_per_sample=self.us_per_sample, seconds=self.seconds, notes=dict(self.notes))
+                   us_per_sample=self.us_per_sample, seconds=self.seconds, notes=dict(self.notes),
+                   flagged=None if self.flagged is None else dict(self.flagged),
+                   rmse_unflagged_N=None if self.rmse_unflagged_N is None else dict(self.rmse_unflagged_N),
+                   rmse_unflagged_Nm=None if self.rmse_unflagged_Nm is None else dict(self.rmse_unflagged_Nm))
         return out
 
 
@@ -178,6 +211,8 @@ class ComparisonReport:
     contact_source: str | None = None
     no_contact_s: float | None = None
     cargo: CargoSummary | None = None
+    disturbance_score: DisturbanceScore | None = None
+    best: dict[str, str] | None = None
 
     @property
     def disturbances(self) -> list[Disturbance]:
@@ -188,7 +223,8 @@ class ComparisonReport:
         """The ``compare --json`` object (README: ``truth``, ``estimators``, ``disturbances``, ``events``, …)."""
         out: dict[str, Any] = {"file": self.file, "truth": self.truth,
                                "estimators": {n: e.to_json() for n, e in self.estimators.items()},
-                               "disturbances": [], "compile_s": self.compile_s, "settle_s": self.settle_s}
+                               "disturbances": [], "disturbance_score": None, "compile_s": self.compile_s,
+                               "settle_s": self.settle_s}
         if self.events is None:
             out["warnings"] = list(self.warnings)
             return out
@@ -197,9 +233,11 @@ class ComparisonReport:
         timeline = self.events.to_json()
         out["events"] = timeline
         out["disturbances"] = timeline["disturbances"]
+        out["disturbance_score"] = None if self.disturbance_score is None else self.disturbance_score.to_json()
         out.update({"samples": self.samples, "duration_s": self.duration_s, "wrench_source": self.wrench_source,
                     "contact_source": self.contact_source, "no_contact_s": self.no_contact_s,
-                    "cargo": None if self.cargo is None else self.cargo.to_json(), "warnings": list(self.warnings)})
+                    "cargo": None if self.cargo is None else self.cargo.to_json(),
+                    "best": None if self.best is None else dict(self.best), "warnings": list(self.warnings)})
         return out
 
 
@@ -280,8 +318,9 @@ def _highpass_std(x: FloatArray, mask: BoolArray, fs: float, min_n: int) -> Floa
     if mask.sum() < min_n or fs <= 4 * NOISE_HZ or len(x) < 64:
         return np.full(x.shape[1], np.nan)
     sos = signal.butter(4, NOISE_HZ, "highpass", fs=fs, output="sos")
-    hp = signal.sosfiltfilt(sos, np.nan_to_num(x), axis=0)
-    out: FloatArray = hp[mask].std(axis=0)
+    out: FloatArray = np.empty(x.shape[1])
+    for j in range(x.shape[1]):  # a column at a time: the filter's padded copies are of one channel (~4x less memory)
+        out[j] = signal.sosfiltfilt(sos, np.nan_to_num(x[:, j]))[mask].std()
     return out
 
 
@@ -377,9 +416,16 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     compile_s = time.perf_counter() - t0
     outputs: dict[str, EstimatorOutput] = {}
     errors: dict[str, str] = {}
+    flags: dict[str, dict[str, BoolArray]] = {}  # per estimator, its own flags (kept when its extras are not)
+    said: dict[str, list[str]] = {}  # warning -> the estimators saying it
     for name in names:
         try:
             out = run_estimator(name, inp)
+            flags[name] = {k: np.asarray(out.extra[k]) > 0 for k in FLAGS
+                           if k in out.extra and len(out.extra[k]) == len(out.t_ns)}
+            w = out.notes.get("warnings")
+            for msg in (w if isinstance(w, list) else []):
+                said.setdefault(str(msg), []).append(name)
             if not keep_outputs:
                 out = EstimatorOutput(out.name, out.t_ns, np.empty((0, 6)), out.human, out.seconds, {}, out.notes)
             outputs[name] = out
@@ -391,6 +437,8 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
                                   settle_s, warnings)
         return CompareResult(failed, pd.DataFrame({"t_ns": np.zeros(0, dtype=np.int64)}), outputs)
 
+    inp.release_pose()  # every estimator has run: the figures below need none of the pose inputs
+    warnings += [f"{msg} ({', '.join(who)})" for msg, who in said.items()]
     t = inp.t_ns
     t_s = (t - t[0]) * 1e-9
     dt, fs = inp.dt, 1.0 / inp.dt
@@ -417,8 +465,9 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
         h = o.human
         fig = EstimatorFigures(us_per_sample=o.us_per_sample, seconds=o.seconds, notes=o.notes)
         if truth is not None:
-            resid = h - truth
-            fig.rmse_N, fig.rmse_Nm = _split(np.sqrt(np.mean(resid[valid] ** 2, axis=0)))
+            # per channel: no (N, 4) temporaries beside the estimators' outputs
+            fig.rmse_N, fig.rmse_Nm = _split(np.array([np.sqrt(np.mean((h[valid, j] - truth[valid, j]) ** 2))
+                                                       for j in range(4)]))
             lags = []
             for j in range(4):
                 moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
@@ -429,6 +478,16 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
         fig.bias_N, fig.bias_Nm = _split(_masked_mean(h, nc & cargo, min_n))
         fig.bias_no_contact_N, fig.bias_no_contact_Nm = _split(_masked_mean(h, nc, min_n))
         fig.noise_N, fig.noise_Nm = _split(_highpass_std(h, nc, fs, min_n))
+        own = flags.get(name, {})
+        if own:
+            fig.flagged = {k: float(np.mean(m[valid])) for k, m in own.items()}
+            anyf = np.logical_or.reduce(list(own.values()))
+            fig.flagged["any"] = float(np.mean(anyf[valid]))
+            if truth is not None:
+                keep = valid & ~anyf
+                fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(np.array(
+                    [np.sqrt(np.mean((h[keep, j] - truth[keep, j]) ** 2)) if keep.any() else np.nan
+                     for j in range(4)]))
         if events:
             ref = h - truth if truth is not None else h
             peaks = np.zeros(4)
@@ -444,15 +503,19 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     for name, o in outputs.items():
         if name == ref_name:
             continue
-        diff = o.human[valid] - outputs[ref_name].human[valid]
-        agreement.rms_diff[name] = _split(np.sqrt(np.mean(diff**2, axis=0)))
+        ref = outputs[ref_name].human
+        agreement.rms_diff[name] = _split(np.array([np.sqrt(np.mean((o.human[valid, j] - ref[valid, j]) ** 2))
+                                                    for j in range(4)]))  # per channel: no (N, 4) temporaries
     # the flight's one event timeline (ident.events): the same contacts, cargo events and disturbances as
-    # palletrone-ident's and the review's
+    # palletrone-ident's and the review's; its disturbances scored against the external wrench's truth, if any
+    timeline = flight_events(flight)
     summary = ComparisonReport(
-        inp.source, per, compile_s, settle_s, warnings, truth=truth is not None, events=flight_events(flight),
+        inp.source, per, compile_s, settle_s, warnings, truth=truth is not None, events=timeline,
         agreement=agreement, samples=len(t), duration_s=float(t_s[-1]), wrench_source=inp.wrench_source,
         contact_source=contact_source, no_contact_s=float(nc.sum() * dt),
-        cargo=CargoSummary(cargo_source, float(cargo.sum() * dt), events))
+        cargo=CargoSummary(cargo_source, float(cargo.sum() * dt), events),
+        disturbance_score=disturbance_score(log, t, timeline.disturbances),
+        best={"estimator": BEST_ESTIMATOR, "label": best_label(), "rule": BEST_RULE})
 
     del inp  # its signals on the IMU stamps (~0.15 GB on a 10-minute 1 kHz flight) are not needed any more
     cols: dict[str, Any] = {"t_ns": t}
@@ -475,7 +538,7 @@ def _fmt(x: float | None, spec: str = ".2f") -> str:
 
 
 def format_report(rep: dict[str, Any]) -> str:
-    """The text report: one line per estimator, then the disturbances."""
+    """The text report: one line per estimator, then the disturbances and their score against the truth."""
     lines = [f"{rep['file']}: {rep.get('samples', 0)} samples, {_fmt(rep.get('duration_s'), '.1f')} s, truth "
              f"{'yes' if rep['truth'] else 'no'}, applied wrench from {rep.get('wrench_source', '-')}"]
     head = "  {:<13} {:>22} {:>8} {:>22} {:>22} {:>8}".format(
@@ -495,9 +558,25 @@ def format_report(rep: dict[str, Any]) -> str:
             line += "  vs " + rep["agreement"]["reference"] + " " + "/".join(
                 _fmt(agree[name]["rms_diff_N"][c]) for c in FORCES) + " N"
         lines.append(line)
+    flagged = [f"{name} {100 * e['flagged']['any']:.1f} %" for name, e in rep["estimators"].items()
+               if not e.get("error") and e.get("flagged")]
+    if flagged:
+        lines.append("  flagged by the estimator itself (edges, cargo events; in the RMSE, rmse_unflagged_* without): "
+                     + ", ".join(flagged))
+    best = rep.get("best")
+    if best and best["estimator"] in rep["estimators"]:
+        lines.append(f"  best post-flight estimate: {best['estimator']} (the review's and palletrone-ident's)")
     for d in rep["disturbances"]:
         lines.append(f"  disturbance {d['t_start_s']:.2f}-{d['t_end_s']:.2f} s: {d['peak_force_N']:.1f} N, torque "
                      f"seen {100 * d['torque_seen_fraction']:.0f} % of the handle moment ({d['reason']})")
+    score = rep.get("disturbance_score")
+    if score is not None:
+        flags = (f"{score['true_positives']} of {score['flagged']} flagged spans true, {score['false_alarms']} false "
+                 f"alarms" if score["flagged"] else "nothing flagged")
+        found = (f"{score['hits']} of {score['true_spans']} true spans found, {score['misses']} missed"
+                 if score["true_spans"] else "no true span")
+        lines.append(f"  disturbances vs external_wrench_truth: precision {_fmt(score['precision'])} ({flags}), "
+                     f"recall {_fmt(score['recall'])} ({found})")
     ev = rep.get("cargo", {}).get("loading_events_s") or []
     if ev:
         lines.append("  cargo loading at " + ", ".join(f"{e:.2f} s" for e in ev) + f" ({rep['cargo']['source']})")

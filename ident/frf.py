@@ -1,11 +1,13 @@
 """Empirical frequency response from the human force to the vehicle's motion, beside the model, and a pHRI fidelity
 figure (the quantitative criterion the paper names as missing, Sec. V).
 
-Input: the human force at the handle along a body axis, from the flight's own dynamics with the identified mass
-(``m f_imu - F_p``, :func:`ident.mass.human_force`; truth is never read). Outputs: the acceleration along that axis
-(the IMU's specific force: in level flight its horizontal part *is* the acceleration) and the position (the pose,
-rotated into the body by its yaw). The estimate is H1 = P_uy / P_uu (Welch, Hann windows of ``segment_s``, 50 %
-overlap) with the magnitude-squared coherence.
+Input: the human force at the handle along a body axis: the best post-flight estimate before its low-pass
+(:func:`ident.best.best_input`: ``m f_imu - F_p`` with the identified mass, ``F_p`` the measured actuators' wrench or
+the command through the identified lags, static offsets removed; truth is never read — the Welch averaging and the
+coherence reject its noise, a low-pass of the input alone would bias H1 near its cut-off). Outputs: the acceleration
+along that axis (the IMU's specific force: in level flight its horizontal part *is* the acceleration) and the position
+(the pose, rotated into the body by its yaw). The estimate is H1 = P_uy / P_uu (Welch, Hann windows of
+``segment_s``, 50 % overlap) with the magnitude-squared coherence.
 
 Beside it: the model A_h(s) = G_h(s) s² of Eq. (10) with the identified mass, and the nominal Ā_h(s) of Eq. (11).
 Fidelity = how far the felt response is from the nominal one where the measurement is trustworthy (coherence >=
@@ -35,11 +37,11 @@ FloatArray = NDArray[np.float64]
 
 
 def human_force(flight: FlightAnalysis, t_ns: NDArray[np.int64], axis: int) -> tuple[FloatArray, str]:
-    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source: the flight's own dynamics with
-    the identified mass (:func:`ident.mass.human_force`; truth is never read)."""
-    from .mass import human_force as flight_human_force
+    """The human force (N,) N along body ``axis`` on stamps ``t_ns``, and its source: the best post-flight estimate
+    before its low-pass (:func:`ident.best.best_input`; truth is never read)."""
+    from .best import best_input
 
-    force, src = flight_human_force(flight)
+    force, _, src = best_input(flight)
     return hold(flight.t_ns, force[:, axis : axis + 1], t_ns)[:, 0], src
 
 

@@ -35,7 +35,7 @@ FLIGHTS = ("exp1-4dof.mcap", "exp2-pulley.mcap", "exp3-cargo.mcap", "ident-excit
 PACKAGES = ("palletrone_logs", "replay", "ident")
 README_BLOCK = "compare-table"
 DEFAULT = ("dob", "kf", "kf-res-noise", "kf-vel-dob", "kf-vel-noise", "ukf", "ukf-dm", "momentum", "dob-id",
-           "zero-phase")
+           "zero-phase", "kf-rts")
 
 
 def _n(x: float | None, spec: str = ".2f", scale: float = 1.0) -> str:

@@ -68,13 +68,14 @@ def test_every_script_names_its_block_and_packages_and_rewrites_it() -> None:
 
 def test_each_block_is_in_the_readme_exactly_once() -> None:
     doc = README.read_text(encoding="utf-8")
-    for script, block in {**_blocks(), "scripts/compare_table.py": "compare-table"}.items():
+    for script, block in {**_blocks(), "scripts/compare_table.py": "compare-table",
+                          "scripts/postflight_table.py": "postflight-table"}.items():
         start, end = markers(block)
         assert doc.count(start) == 1 and doc.count(end) == 1, (script, block)
         assert doc.index(start) < doc.index(end), block
     # and no block in the README that no script writes
     named = set(re.findall(r"<!-- ([\w-]+):start -->", doc))
-    assert named == {*_blocks().values(), "compare-table"}
+    assert named == {*_blocks().values(), "compare-table", "postflight-table"}
 
 
 def test_each_block_says_when_what_and_which_code() -> None:

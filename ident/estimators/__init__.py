@@ -16,15 +16,20 @@ name               what                                                         
 ``ukf``            6-DoF UKF [p, v, attitude, ω, F_e, τ_e] on IMU + pose                               + pose
 ``ukf-dm``         the UKF augmented with Δm (cargo weight apart from the handle force)                + pose
 ``momentum``       momentum-based observer (Tomić et al.)                                             + pose, velocity
-``dob-id``         post-flight: the DOB with each mass segment's identified mass (fz: force channel)   imu, wrench
-``zero-phase``     post-flight: the residual with the identified mass and J, zero-phase low-passed     imu, wrench
-``kf-rts``         post-flight: RTS smoother of the per-axis KF (random-walk wrench, noise tuning) on  imu, wrench
-                   the residual with the identified mass and J (``smoother.py``)
+``dob-id``         post-flight: the DOB's Q_t on the post-flight residual (identified mass, acting    imu, wrench
+                   wrench; ``postflight.py``), causal; f_z from the force channel
+``zero-phase``     post-flight: the post-flight residual, zero-phase low-passed (the best estimate,   imu, wrench
+                   :mod:`ident.best`)
+``kf-rts``         post-flight: RTS smoother of the per-axis KF (random-walk wrench, noise tuning)    imu, wrench
+                   on the post-flight residual (``smoother.py``)
 =================  =================================================================================  ================
 
-"wrench" = ``wrench_cmd`` or ``actuators`` (the applied wrench, ``replay.estimate.applied_wrench``). Fast engines by
-default (steady-state KF with ``lfilter``, compiled UKF and observer loops); the filterpy / Python references are
-selected with ``engine=``.
+"wrench" = ``wrench_cmd`` or ``actuators`` (the applied wrench, ``replay.estimate.applied_wrench``). The post-flight
+residual: each mass segment's identified mass, CoM and inertia, the measured actuators' wrench or the command through
+the identified lags (:func:`ident.estimators.postflight.residual_of`). :data:`DEFAULT_ESTIMATORS`: the paper's DOB,
+the residual KF, the UKF, the momentum observer and the three post-flight estimates (together ~0.6 s on a 10-minute
+1 kHz flight beside the ~10 s of the others). Fast engines by default (steady-state KF with ``lfilter``, compiled
+UKF and observer loops); the filterpy / Python references are selected with ``engine=``.
 """
 
 from __future__ import annotations
@@ -57,7 +62,7 @@ ESTIMATORS: dict[str, Runner] = {
     "zero-phase": lambda inp, engine: zero_phase_estimate(inp),
     "kf-rts": lambda inp, engine: kf_rts_estimate(inp, engine or "fast", name="kf-rts"),
 }
-DEFAULT_ESTIMATORS = ("dob", "kf", "ukf", "momentum")
+DEFAULT_ESTIMATORS = ("dob", "kf", "ukf", "momentum", "dob-id", "zero-phase", "kf-rts")
 
 
 def run_estimator(name: str, inp: FlightInputs, engine: str = "") -> EstimatorOutput:

@@ -135,6 +135,15 @@ class FlightInputs:
         new = np.diff(np.concatenate([[0], idx])) > 0
         return pos, q, new
 
+    POSE_CACHES = ("_pose", "rotation", "euler", "velocity")
+    """The cached pose-derived inputs, held onto the IMU stamps (~60 MB for 10 minutes at 1 kHz)."""
+
+    def release_pose(self) -> None:
+        """Forget :data:`POSE_CACHES` (recomputed if asked again): once every estimator has run, the comparison's
+        figures need none of them (the review's peak memory, issue 12)."""
+        for key in self.POSE_CACHES:
+            self.__dict__.pop(key, None)
+
     @property
     def position(self) -> FloatArray:
         """(N, 3) m, world NED, the last pose sample at each IMU stamp."""

@@ -24,10 +24,11 @@ sequence — no Python loop over samples. (With ``C = 1 - K`` the steady-state s
 forward and then backward: a zero-phase first-order pair, like ``zero-phase``'s Butterworth pair, with its pole from
 the flight's own noise.)
 
-Tuning (per channel; kf.py's ``noise`` tuning, on the whole flight since post-flight all of it is known): ``r`` the
-residual's white-noise variance from its first differences (robust MAD, :func:`ident.estimators.kf.white_var`), then
-``q`` by maximum likelihood of the steady-state filter's innovations, ``r`` held (kf.py's search, a bounded one over
-log10(q/r) in [-14, 2]; its likelihood with the scalar Riccati solution in closed form, :func:`innovation_nll`). The
+Tuning (per channel; kf.py's ``noise`` tuning, post-flight on the whole flight, or on :data:`FIT_S` of it spread
+over a longer one in :data:`FIT_TILES` tiles, :func:`tiles`): ``r`` the residual's white-noise variance from its
+first differences (robust MAD, :func:`ident.estimators.kf.white_var`), then ``q`` by maximum likelihood of the
+steady-state filter's innovations, ``r`` held (kf.py's search, a bounded one over log10(q/r) in [-14, 2]; its
+likelihood with the scalar Riccati solution in closed form, :func:`innovation_nll`). The
 force residual's noise is white (the accelerometer's times m); the torque residual's is not (the Savitzky–Golay
 derivative of the gyro, :func:`ident.mass.angular_acceleration`, has coloured it), so there the likelihood picks a
 wide band (``K`` ≈ 0.9) and the torques are essentially the residual's.
@@ -48,12 +49,14 @@ sample (tests: <= 1e-9 N on a window of a sample flight).
 Measured (ident-excitation.mcap, 12 000 samples, the six channels, a shared 2-core machine under load, best of
 several runs): the fast path 5-7 ms (0.4-0.6 µs per sample, the DARE included), filterpy 5.7-7.9 s (480-660 µs per
 sample): ~1100x; the whole estimator with its tuning 25-77 ms against ~6-8 s with the filterpy engine (100-230x);
-both engines agree to 4e-15 N over the flight. A 10-minute flight (600 000 samples): tuning 1.2 s, smoothing 0.09 s.
-Human force RMSE against the truth (ident.compare): ident-excitation 0.009 / 0.005 / 0.042 N, tz 0.015 N·m
+both engines agree to 4e-15 N over the flight. A 10-minute flight (600 000 samples): 0.16-0.24 s with its tuning on
+60 s of tiles (1.2 s on the whole flight), smoothing 0.09 s.
+Human force RMSE against the truth (ident.compare): ident-excitation 0.008 / 0.005 / 0.042 N, tz 0.015 N·m
 (zero-phase 0.012 / 0.010 / 0.055, 0.010); exp1-4dof 0.053 / 0.052 / 0.041, 0.013 (zero-phase 0.047 / 0.047 /
-0.033, 0.007); exp3-cargo 0.156 / 0.112 / 0.125, 0.011 (zero-phase 0.154 / 0.110 / 0.123, 0.002); lag 0 ms on
-every moving channel. The simulated flight of tests/ident/test_smoother.py (pushes in x, y, z and yaw, a 2.93 kg
-cargo event): 0.032 / 0.029 / 0.035 N, 0.013 N·m, lag within 0.5 sample (the raw residual's own).
+0.032, 0.007); exp3-cargo 0.074 / 0.034 / 0.037, 0.011 (zero-phase 0.070 / 0.028 / 0.031, 0.002); lag 0 ms on
+every moving channel but exp3-cargo's -1 / -2 / -3 ms (its truth and actuators at 200 Hz). The simulated flight of
+tests/ident/test_smoother.py (pushes in x, y, z and yaw, a 2.93 kg cargo event): 0.032 / 0.029 / 0.035 N, 0.013 N·m,
+lag within 0.5 sample (the raw residual's own).
 
 Reads no truth; does not run on the vehicle.
 """
@@ -69,7 +72,7 @@ from scipy import signal
 
 from .base import EstimatorError, EstimatorOutput, FlightInputs
 from .kf import AxisModel, steady_state, white_var
-from .postflight import EDGE_S, residual
+from .postflight import EDGE_S, residual_of
 
 FloatArray = NDArray[np.float64]
 ENGINES = ("fast", "filterpy")
@@ -78,6 +81,14 @@ EDGE_TAU = 5.0
 other side weighs below e^-5 (0.7 %)."""
 MIN_R = 1e-18
 """Floor of the measurement variance (a noiseless residual, e.g. ideal sensors)."""
+FIT_S = 60.0
+"""s: the noise tuning's ``r`` and ``q`` are fitted on at most this much of the flight, :data:`FIT_TILES` tiles spread
+evenly over it (a 10-minute flight's tuning on all of it cost 1.2 s; kf.py's FIT_S, spread instead of the first
+minute so that a flight's later pushes count)."""
+FIT_TILES = 12
+"""Tiles of ``FIT_S / FIT_TILES`` (5 s) the tuning runs on, each from its own first sample: the likelihood is the
+mean over every tile's innovations (the filter's start-up of a few samples at each tile's start is kept: the same for
+every candidate q)."""
 
 
 def gains(q: float, r: float) -> tuple[float, float, float]:
@@ -155,17 +166,36 @@ def innovation_nll(z: FloatArray, q: float, r: float) -> float:
     return float(np.dot(e, e) / len(e) / S + math.log(S))
 
 
-def tune(z: FloatArray) -> tuple[float, float]:
+def tiles(n: int, dt: float, fit_s: float = FIT_S, count: int = FIT_TILES) -> list[slice]:
+    """The sample ranges the tuning fits on, for a flight of ``n`` samples every ``dt`` s: all of it when it is at
+    most ``fit_s`` long, else ``count`` tiles of ``fit_s / count`` spread evenly from its start to its end."""
+    length = max(3, round(fit_s / count / dt))
+    if n * dt <= fit_s or n < count * length:
+        return [slice(0, n)]
+    starts = np.linspace(0, n - length, count).round().astype(int)
+    return [slice(int(a), int(a) + length) for a in starts]
+
+
+def _nll(parts: list[FloatArray], q: float, r: float) -> float:
+    """:func:`innovation_nll` averaged over ``parts`` (each (M,), N or N·m) weighted by their innovations."""
+    if len(parts) == 1:
+        return innovation_nll(parts[0], q, r)
+    return float(sum((len(p) - 1) * innovation_nll(p, q, r) for p in parts) / sum(len(p) - 1 for p in parts))
+
+
+def tune(z: FloatArray, parts: list[slice] | None = None) -> tuple[float, float]:
     """``(q, r)`` of one channel from the residual ``z`` (N,) itself (N or N·m, body FRD): ``r`` from its first
-    differences, ``q`` by maximum likelihood of the innovations over all of ``z``, ``r`` held — the search of
-    :func:`ident.estimators.kf.fit_q` (bounded, log10(q/r) in [-14, 2], to 0.05) on :func:`innovation_nll`."""
+    differences, ``q`` by maximum likelihood of the innovations, ``r`` held — the search of
+    :func:`ident.estimators.kf.fit_q` (bounded, log10(q/r) in [-14, 2], to 0.05) on :func:`innovation_nll`; both on
+    the samples of ``parts`` (default all of ``z``; :func:`tiles`)."""
     from scipy.optimize import minimize_scalar
 
     z = np.asarray(z, dtype=float)
-    r = max(white_var(z), MIN_R)
-    if not math.isfinite(r) or len(z) < 3:
+    pieces = [z] if parts is None else [np.ascontiguousarray(z[p]) for p in parts]
+    r = max(white_var(np.concatenate(pieces)), MIN_R)  # a MAD: the joins' few differences do not move it
+    if not math.isfinite(r) or min(len(p) for p in pieces) < 3:
         raise EstimatorError("kf-rts: the residual has fewer than 3 finite samples; no noise level to tune from")
-    res = minimize_scalar(lambda lg: innovation_nll(z, r * 10.0**lg, r), bounds=(-14.0, 2.0), method="bounded",
+    res = minimize_scalar(lambda lg: _nll(pieces, r * 10.0**lg, r), bounds=(-14.0, 2.0), method="bounded",
                           options={"xatol": 0.05})
     return float(r * 10.0 ** float(res.x)), r
 
@@ -188,12 +218,13 @@ def kf_rts_estimate(inp: FlightInputs, engine: str = "fast", name: str = "kf-rts
         raise EstimatorError(f"kf-rts: engine must be one of {', '.join(ENGINES)}; got {engine!r}")
     inp.f_imu  # noqa: B018 - the same input check (and message) as the other estimators
     t0 = time.perf_counter()  # the residual (when not cached yet) and the tuning are part of the estimator's cost
-    force, torque, offsets, source = residual(inp.flight)  # Eq. (1)-(2) with the identified mass, CoM and J
-    z = np.column_stack([force, torque])  # (N, 6): H_f (N) and E_t (N·m), body FRD
+    res = residual_of(inp.flight)  # Eq. (1)-(2) with the identified mass, CoM and J
+    z = np.column_stack([res.force, res.torque])  # (N, 6): H_f (N) and E_t (N·m), body FRD
+    parts = tiles(len(z), inp.dt)
     wrench = np.empty_like(z)
     qs, rs, Ks = [], [], []
     for j in range(6):
-        q, r = tune(z[:, j])
+        q, r = tune(z[:, j], parts)
         K, C, _ = gains(q, r)
         wrench[:, j] = _passes(z[:, j], K, C, None) if engine == "fast" else rts_filterpy(z[:, j], q, r)
         qs.append(q)
@@ -206,8 +237,9 @@ def kf_rts_estimate(inp: FlightInputs, engine: str = "fast", name: str = "kf-rts
     edge[:k] = 1.0
     edge[n - k:] = 1.0
     seconds = time.perf_counter() - t0
-    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds, extra={"edge": edge},
-                           notes={"engine": engine, "tuning": "noise (r: white_var, q: innovation ML, whole flight)",
-                                  "q": qs, "r": rs, "gain": Ks, "edge_s": k * inp.dt,
-                                  "offsets_removed": offsets, "mass": "identified per segment (ident.mass)",
-                                  "wrench_source": source})
+    fitted = sum(p.stop - p.start for p in parts) * inp.dt
+    tuning = ("noise (r: white_var, q: innovation ML, " +
+              ("whole flight)" if len(parts) == 1 else f"{len(parts)} tiles, {fitted:.0f} s spread over the flight)"))
+    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds, extra={"edge": edge, **res.flags()},
+                           notes={"engine": engine, "tuning": tuning, "q": qs, "r": rs, "gain": Ks,
+                                  "edge_s": k * inp.dt, **res.notes()})

@@ -231,13 +231,16 @@ def _sigma_pair(x: FloatArray, L: FloatArray, r: int, scale: float, c0: FloatArr
 
 
 @njit(cache=True, fastmath=_FASTMATH, boundscheck=False, error_model="numpy", nogil=True)
-def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, R_full: FloatArray, u: FloatArray,
+def _ukf_loop(x: FloatArray, P: FloatArray, Q: FloatArray, R_imu: FloatArray, R_full: FloatArray, u: FloatArray,
               z_imu: FloatArray, z_pose: FloatArray, pose_new: NDArray[np.bool_], dt: float, m_bar: float,
               J: FloatArray, r_h: FloatArray, g: float, augmented: bool, wm0: float, wc0: float,
-              lam: float, keep: NDArray[np.int64]) -> FloatArray:  # pragma: no cover - jit
-    """filterpy's ``predict`` then ``update`` at every sample (arguments as :class:`UkfSetup`; ``wm0``, ``wc0``, λ:
-    :func:`weights`); the states ``keep`` (N, len(keep)) (the estimator needs 9 or 10 of the 18 or 19: half the
-    memory on a long flight).
+              lam: float, keep: NDArray[np.int64], first: int) -> FloatArray:  # pragma: no cover - jit
+    """filterpy's ``predict`` then ``update`` at every sample ``first`` … N-1 of a window (arguments as
+    :class:`UkfSetup`, for the window's samples; ``wm0``, ``wc0``, λ: :func:`weights`); the states ``keep``
+    (N, len(keep)) (the estimator needs 9 or 10 of the 18 or 19: half the memory on a long flight). ``x`` (n,) and
+    ``P`` (n, n) are the state and covariance before sample ``first``, updated in place to those after the last
+    sample, so that windows run one after the other are the filter over their concatenation (:func:`run_numba`).
+    ``first`` = 1 for the flight's first window, whose sample 0 is the prior itself (row 0 = ``x``); else 0.
 
     Merwe sigma points: x and the pairs x ± c L[:, r], r < n (c = √(n + λ), L = chol P: filterpy's rows of the upper
     factor), weighted Wm0 / Wc0 and w = 1 / (2c²) each. The unscented transform's sums Σ_i W_i (f_i - f̄)(f_i - f̄)ᵀ
@@ -253,17 +256,16 @@ def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, 
     turn off the mean, when every row is (the wrapped residuals then differ from ± c L).
     """
     N = u.shape[0]
-    n = x0.shape[0]
+    n = x.shape[0]
     NR = (n + 3) & ~3  # sigma-pair axis padded with zeros to a multiple of 4: the inner products vectorize whole
     scale = np.sqrt(n + lam)
     w = 0.5 / (n + lam)
     c0, c1 = FX_CURVED
     nk = keep.shape[0]
     out = np.empty((N, nk))
-    x = x0.copy()
-    P = P0.copy()
-    for j in range(nk):
-        out[0, j] = x[keep[j]]
+    if first == 1 and N > 0:
+        for j in range(nk):
+            out[0, j] = x[keep[j]]
     L = np.zeros((n, n))
     sp, sm, f0, fp, fm, xbar = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     t0, tp, tm = np.empty(6), np.empty(6), np.empty(6)
@@ -279,7 +281,7 @@ def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, 
     S = np.empty((12, 12))
     LS = np.zeros((12, 12))
     nu = np.empty(12)
-    for k in range(1, N):
+    for k in range(first, N):
         uk = u[k]
         # -- predict: the pairs through fx; x̄, and P̄ = Σ a aᵀ + Σ b bᵀ + Wc0 e eᵀ + Q
         _chol(P, n, L)
@@ -425,8 +427,10 @@ def _ukf_loop(x0: FloatArray, P0: FloatArray, Q: FloatArray, R_imu: FloatArray, 
 @dataclass(frozen=True)
 class UkfSetup:
     """Everything a run needs: prior ``x0`` (n,), ``P0``, ``Q`` (n, n), ``R_imu`` (6, 6), ``R_full`` (12, 12), the
-    inputs ``u`` (N, 6), measurements ``z_imu`` (N, 6), ``z_pose`` (N, 6), ``pose_new`` (N,) and the model
-    constants."""
+    inputs ``u`` (N, 6) N, N·m body FRD, the measurements — ``f_imu`` (N, 3) m/s² and ``gyro`` (N, 3) rad/s body
+    FRD (:attr:`z_imu`), ``position`` (N, 3) m world NED and ``euler`` (N, 3) rad ZYX (:attr:`z_pose`) —,
+    ``pose_new`` (N,) and the model constants. The arrays are the flight's own (no copies of the whole flight):
+    :func:`run_numba` packs them a window at a time."""
 
     x0: FloatArray
     P0: FloatArray
@@ -434,8 +438,10 @@ class UkfSetup:
     R_imu: FloatArray
     R_full: FloatArray
     u: FloatArray
-    z_imu: FloatArray
-    z_pose: FloatArray
+    f_imu: FloatArray
+    gyro: FloatArray
+    position: FloatArray
+    euler: FloatArray
     pose_new: NDArray[np.bool_]
     dt: float
     m_bar: float
@@ -450,9 +456,25 @@ class UkfSetup:
 
     def window(self, k: int) -> UkfSetup:
         """The first ``k`` samples."""
+
+        return self.rows(0, k)
+
+    def rows(self, a: int, b: int) -> UkfSetup:
+        """Samples ``a`` … ``b``-1 (views; the prior stays the flight's)."""
         from dataclasses import replace
 
-        return replace(self, u=self.u[:k], z_imu=self.z_imu[:k], z_pose=self.z_pose[:k], pose_new=self.pose_new[:k])
+        return replace(self, u=self.u[a:b], f_imu=self.f_imu[a:b], gyro=self.gyro[a:b], position=self.position[a:b],
+                       euler=self.euler[a:b], pose_new=self.pose_new[a:b])
+
+    @property
+    def z_imu(self) -> FloatArray:
+        """(N, 6): the IMU measurement ``[f_imu, ω]`` at every sample."""
+        return np.ascontiguousarray(np.hstack([self.f_imu, self.gyro]))
+
+    @property
+    def z_pose(self) -> FloatArray:
+        """(N, 6): the pose measurement ``[p, φ, θ, ψ]`` at every sample (used where :attr:`pose_new`)."""
+        return np.ascontiguousarray(np.hstack([self.position, self.euler]))
 
 
 def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
@@ -493,18 +515,29 @@ def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
         q[16] *= 1e-6
     r_imu = np.concatenate([sa**2, np.full(3, sg**2)])
     r_full = np.concatenate([r_imu, np.full(3, sens.position_noise_std**2), np.full(3, sens.attitude_noise_std**2)])
-    return UkfSetup(x0, np.diag(p0), np.diag(q), np.diag(r_imu), np.diag(r_full), np.ascontiguousarray(inp.applied),
-                    np.ascontiguousarray(np.hstack([inp.f_imu, inp.gyro])),
-                    np.ascontiguousarray(np.hstack([inp.position, inp.euler])), np.ascontiguousarray(inp.pose_new),
-                    dt, m, np.ascontiguousarray(J), np.ascontiguousarray(inp.handle_vector), inp.gravity, augmented)
+    return UkfSetup(x0, np.diag(p0), np.diag(q), np.diag(r_imu), np.diag(r_full), inp.applied, inp.f_imu, inp.gyro,
+                    inp.position, inp.euler, inp.pose_new, dt, m, np.ascontiguousarray(J),
+                    np.ascontiguousarray(inp.handle_vector), inp.gravity, augmented)
 
 
-def run_numba(su: UkfSetup, keep: Sequence[int] | None = None) -> FloatArray:
-    """The compiled UKF: states (N, n), or only the states ``keep`` (N, len(keep)) in that order."""
+WINDOW = 1 << 15
+"""Samples per call of the compiled loop (:func:`run_numba`): its packed inputs are this long (~5 MB), not the
+flight (~80 MB for 10 minutes at 1 kHz); the state and covariance carry over, so the result is the same to the bit."""
+
+
+def run_numba(su: UkfSetup, keep: Sequence[int] | None = None, window: int = WINDOW) -> FloatArray:
+    """The compiled UKF: states (N, n), or only the states ``keep`` (N, len(keep)) in that order; ``window``
+    samples per call of the loop (:data:`WINDOW`)."""
     Wm, Wc, lam = weights(su.n)
     cols = np.asarray(range(su.n) if keep is None else keep, dtype=np.int64)
-    out: FloatArray = _ukf_loop(su.x0, su.P0, su.Q, su.R_imu, su.R_full, su.u, su.z_imu, su.z_pose, su.pose_new,
-                                su.dt, su.m_bar, su.J, su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam, cols)
+    n = len(su.u)
+    out: FloatArray = np.empty((n, len(cols)))
+    x, P = np.array(su.x0, dtype=float), np.array(su.P0, dtype=float)  # carried from window to window
+    for a in range(0, max(n, 1), window):
+        w = su.rows(a, a + window)
+        out[a : a + window] = _ukf_loop(x, P, su.Q, su.R_imu, su.R_full, np.ascontiguousarray(w.u, dtype=float),
+                                        w.z_imu, w.z_pose, np.ascontiguousarray(w.pose_new), su.dt, su.m_bar, su.J,
+                                        su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam, cols, 1 if a == 0 else 0)
     return out
 
 
@@ -544,8 +577,9 @@ def run_filterpy(su: UkfSetup) -> FloatArray:
 def warm_up() -> None:
     """Compile (or load from numba's cache) the loop and the model functions."""
     n = 18
-    su = UkfSetup(np.zeros(n), np.eye(n), np.eye(n) * 1e-6, np.eye(6), np.eye(12), np.zeros((3, 6)), np.zeros((3, 6)),
-                  np.zeros((3, 6)), np.array([False, True, False]), 1e-3, 1.0, np.ones(3), np.zeros(3), 9.8, False)
+    z3 = np.zeros((3, 3))
+    su = UkfSetup(np.zeros(n), np.eye(n), np.eye(n) * 1e-6, np.eye(6), np.eye(12), np.zeros((3, 6)), z3, z3, z3, z3,
+                  np.array([False, True, False]), 1e-3, 1.0, np.ones(3), np.zeros(3), 9.8, False)
     run_numba(su)
     x = np.zeros(19)
     fx(x, 1e-3, np.zeros(6), 1.0, np.ones(3), np.zeros(3), 9.8, True)
@@ -566,7 +600,7 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
     keep = OUTPUT_STATES + ((18,) if augmented else ())
     X = run_numba(su, keep) if engine == "numba" else run_filterpy(su)[:, list(keep)]
     n_states = su.n
-    del su  # its input copies (~60 MB on a 10-minute 1 kHz flight) before the states become wrenches
+    del su
     seconds = time.perf_counter() - t0
     return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
 

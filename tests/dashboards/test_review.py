@@ -43,7 +43,7 @@ def test_every_stream_is_logged_whole_with_both_timelines(reviewed) -> None:
             assert e.static["SeriesLines:names"] == ([f"ref {c}" for c in group] if name == "reference"
                                                      else list(group))
             checked += 1
-    assert checked == 21  # every group of the 11 simulated streams (actuators: thrust, servo, servo_cmd)
+    assert checked == 23  # every group of the 12 simulated streams (actuators: thrust, servo, servo_cmd)
 
 
 def test_derived_attitude_and_saturation(reviewed) -> None:

@@ -107,7 +107,7 @@ def test_rendered_damping_follows_the_design(tunings: dict) -> None:  # type: ig
 
 def test_no_push_and_no_pose_are_not_identifiable() -> None:
     rep = rendered_admittance(load(sample_path("exp2-pulley.mcap")), PAPER)  # a tether, no human
-    assert rep["input"].startswith("force: m f_imu - F_p")  # the flight's own signals, never truth
+    assert "post-flight residual m f - F_p" in rep["input"]  # the flight's own signals, never truth (ident.best)
     assert all(not e["identifiable"] for e in rep["channels"].values())
     log = load(sample_path("exp1-4dof.mcap"))
     no_pose = FlightLog([log[s] for s in log if s != "pose"], log.metadata)

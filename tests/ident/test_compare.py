@@ -36,15 +36,20 @@ def gust() -> FlightLog:
 def test_report_on_a_flight_with_truth(gust: FlightLog) -> None:
     res = compare_flight(gust, PAPER)
     rep = res.report
-    assert rep["truth"] is True and list(rep["estimators"]) == list(FOUR)
-    for name in FOUR:
+    # the default set: the four causal estimators and the three post-flight ones (issue 15)
+    assert rep["truth"] is True and list(rep["estimators"]) == [*FOUR, "dob-id", "zero-phase", "kf-rts"]
+    for name in rep["estimators"]:
         e = rep["estimators"][name]
         assert e["error"] is None
         assert set(e["rmse_N"]) == {"fx", "fy", "fz"} and set(e["rmse_Nm"]) == {"tz"}
         assert all(np.isfinite(v) for v in e["rmse_N"].values())
         assert e["us_per_sample"] > 0
         assert e["bias_N"] == {"fx": None, "fy": None, "fz": None}  # no cargo in this flight
-        assert 0.0 <= e["lag_s"]["fx"] <= 0.3  # every estimator lags (none is acausal)
+        if name in FOUR or name == "dob-id":
+            assert 0.0 <= e["lag_s"]["fx"] <= 0.3  # every causal estimator lags
+        else:  # the smoothers do not (0 ± 1 sample), and say which samples they flag (their edges)
+            assert abs(e["lag_s"]["fx"]) <= 0.0011 and e["flagged"]["edge"] > 0
+    assert rep["best"]["estimator"] == "zero-phase"
     # the gust is not a human wrench: every estimator mistakes it, so RMSE fx is of the gust's size (> 2 N)
     assert rep["estimators"]["dob"]["rmse_N"]["fx"] > 2.0
     # the residual KF tuned to the DOB's bandwidth is the DOB's first-order filter: they agree closely

@@ -67,6 +67,17 @@ def test_compiled_ukf_matches_filterpy(cargo4: FlightInputs, augmented: bool) ->
     assert np.ptp(ref[:, 12:15], axis=0).max() > 0.1  # the force states did move over the window
 
 
+@pytest.mark.parametrize("augmented", [False, True])
+def test_ukf_windows_are_the_whole_flight(cargo4: FlightInputs, augmented: bool) -> None:
+    # run_numba packs its inputs a window at a time (memory, issue 12), the state and covariance carried over: the
+    # same filter to the bit as one window over the whole flight, whatever the window (one sample, uneven, longer)
+    su = ukf.setup(cargo4, augmented).window(700)
+    whole = ukf.run_numba(su, window=10**6)
+    for window in (1, 97, 256, 699):
+        assert np.array_equal(ukf.run_numba(su, window=window), whole), window
+    assert np.ptp(whole[:, 12:15], axis=0).max() > 0.1  # the force states moved: the comparison is not of constants
+
+
 def test_compiled_momentum_matches_python(cargo4: FlightInputs) -> None:
     a = momentum.momentum_estimate(cargo4, "numba")
     b = momentum.momentum_estimate(cargo4, "python")

@@ -33,7 +33,8 @@ def test_frf_matches_the_model_where_coherent(multisine_log) -> None:  # type: i
     assert fid["band_hz"][0] < 0.2 and fid["band_hz"][1] > 2.5 and fid["points"] >= 15
     # the model A_h(s) of Eq. (10) has no actuator lags: within ~1 dB and ~6 degrees RMS of the simulated loop
     assert fid["model_mag_dev_db_rms"] < 1.5 and fid["model_phase_dev_deg_rms"] < 10.0
-    assert out["input"].startswith("m f_imu - F_p") and "position" in out  # the flight's own signals, not truth
+    # the flight's own signals, not truth: the best post-flight estimate before its low-pass (ident.best.best_input)
+    assert "post-flight residual m f - F_p" in out["input"] and "position" in out
 
 
 def test_fidelity_needs_excitation() -> None:
@@ -47,4 +48,4 @@ def test_the_input_is_whatever_force_the_dynamics_reveal() -> None:
     # exp2-pulley: no person, a 1 kg weight on a tether pulls along +x (9.4 N while it hangs). Without truth, nothing
     # tells a pull at the CoM from a push at the handle along x (the DOB cannot either): the tether is the input
     out = frequency_response(load(sample_path("exp2-pulley.mcap")), PAPER, 7.635)
-    assert out["input"].startswith("m f_imu - F_p") and out["fidelity"]["points"] > 0
+    assert "post-flight residual m f - F_p" in out["input"] and out["fidelity"]["points"] > 0

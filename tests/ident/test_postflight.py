@@ -1,4 +1,4 @@
-"""Post-flight estimates of the human wrench (issue 15, first slice): ``dob-id`` and ``zero-phase`` in ``compare``.
+"""Post-flight estimates of the human wrench (issue 15): ``dob-id`` and ``zero-phase`` in ``compare``.
 
 Reference figures are the comparison's own RMSE against the simulated flights' ``human_wrench_truth`` (the scorer;
 the estimators never read it), measured on the sample flights (sample_logs/README.md for what each flight does).
@@ -35,7 +35,7 @@ def _rmse(rep: Any, est: str) -> dict[str, float]:
     return {**e["rmse_N"], "tz": e["rmse_Nm"]["tz"]}
 
 
-# (flight, the least improvement of zero-phase over the on-board DOB per force channel): measured 84 / 81 / 78 %
+# (flight, the least improvement of zero-phase over the on-board DOB per force channel): measured 93 / 95 / 94 %
 # (exp3-cargo, cargo from the start) and 99 / 99 / 99 % (ident-excitation, cargo loaded at 6 s)
 @pytest.mark.parametrize("name", ["exp3-cargo.mcap", "ident-excitation.mcap"])
 def test_zero_phase_beats_the_dob_by_60_percent_with_cargo(reports: dict[str, Any], name: str) -> None:
@@ -45,20 +45,26 @@ def test_zero_phase_beats_the_dob_by_60_percent_with_cargo(reports: dict[str, An
 
 
 def test_dob_id_takes_the_cargo_out_of_the_push(reports: dict[str, Any]) -> None:
-    # the causal DOB with the identified mass: measured on exp3-cargo 0.453 / 0.302 / 0.304 N against the DOB's
-    # 0.979 / 0.587 / 0.559 (-54 / -49 / -46 %; the DOB's own lag stays), on ident-excitation fz 1.94 against 4.49
-    dob, di = _rmse(reports["exp3-cargo.mcap"], "dob"), _rmse(reports["exp3-cargo.mcap"], "dob-id")
-    assert all(di[c] <= 0.6 * dob[c] for c in FORCES), (di, dob)
-    dob, di = _rmse(reports["ident-excitation.mcap"], "dob"), _rmse(reports["ident-excitation.mcap"], "dob-id")
-    assert di["fz"] <= 0.6 * dob["fz"] and di["fx"] <= dob["fx"]
+    # the causal DOB on the post-flight residual (identified mass, measured actuators, static offsets removed):
+    # measured on exp3-cargo 0.367 / 0.218 / 0.205 N against the DOB's 0.979 / 0.587 / 0.559 (-62 / -63 / -63 %;
+    # the same Q_t on the exact truth: 0.379 / 0.230 / 0.214, its own lag), on ident-excitation 0.011 / 0.008 / 1.25
+    # against 1.46 / 0.73 / 4.49
+    for name in ("exp3-cargo.mcap", "ident-excitation.mcap"):
+        dob, di = _rmse(reports[name], "dob"), _rmse(reports[name], "dob-id")
+        assert all(di[c] <= 0.4 * dob[c] for c in FORCES), (name, di, dob)
+    lags = reports["exp3-cargo.mcap"].report["estimators"]["dob-id"]["lag_s"]
+    assert all(0.04 < lags[c] < 0.08 for c in FORCES), lags  # causal: Q_t's lag stays (measured 61-63 ms)
 
 
 @pytest.mark.parametrize("name", ["exp1-4dof.mcap", "wind-gust.mcap"])
 def test_no_worse_without_cargo(reports: dict[str, Any], name: str) -> None:
     dob = _rmse(reports[name], "dob")
-    # dob-id: without cargo the identified mass is the nominal's to ~0.02 kg and f_z stays Eq. (8)'s: measured equal
+    # dob-id: measured 0.987 / 0.987 / 0.995 N on exp1-4dof (DOB 1.29 / 1.00 / 1.82: f_z from the force channel, not
+    # Eq. 8's pitch torque, the actuators' wrench not the command); tz the replay's (equal). On wind-gust f_z has no
+    # push: the force channel's noise floor, 0.007 against Eq. (8)'s 0.005 N
     di = _rmse(reports[name], "dob-id")
-    assert all(di[c] <= dob[c] * 1.01 + 1e-3 for c in (*FORCES, "tz")), (di, dob)
+    assert all(di[c] <= dob[c] * 1.01 + 1e-3 for c in ("fx", "fy", "tz")), (di, dob)
+    assert di["fz"] <= dob["fz"] + 0.01, (di, dob)
     # zero-phase: measured 0.047 / 0.047 / 0.032 N (exp1-4dof, DOB 1.29 / 1.00 / 1.82); on wind-gust the gust at the
     # CoM is read as an input by both (4.45 against 4.69 N on fx), and fz 0.008 against the DOB's 0.005
     zp = _rmse(reports[name], "zero-phase")

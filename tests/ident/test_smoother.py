@@ -172,9 +172,9 @@ def test_edge_is_the_slowest_pole() -> None:
 # -- the estimator on a flight with a cargo event -------------------------------------------------------------------
 
 
-def test_registered_not_default(run: tuple[FlightInputs, EstimatorOutput, np.ndarray]) -> None:
+def test_registered_and_default(run: tuple[FlightInputs, EstimatorOutput, np.ndarray]) -> None:
     inp, out, _ = run
-    assert "kf-rts" in ESTIMATORS and "kf-rts" not in DEFAULT_ESTIMATORS
+    assert "kf-rts" in ESTIMATORS and "kf-rts" in DEFAULT_ESTIMATORS  # issue 15 item 3: compare runs it by default
     assert out.name == "kf-rts" and out.wrench.shape == (inp.n, 6) and out.human.shape == (inp.n, 4)
     np.testing.assert_array_equal(out.human, out.wrench[:, [0, 1, 2, 5]])  # [E_f, E_t,z], like zero-phase
     edge = out.extra["edge"]

@@ -85,7 +85,8 @@ def test_the_readme_documents_the_keys_checked_here() -> None:
     assert {"mass_methods", "com_offset_m", "handle_arm_m", "frf", "rendered_admittance", "events",
             "warnings"} <= set(ident)
     compare = _documented("being set down) are listed as disturbances with their time span. `--json` keys:", "; `-o`")
-    assert compare["estimators"] == {"rmse_N", "rmse_Nm", "lag_s", "bias_N", "noise_N", "us_per_sample", "error"}
+    assert compare["estimators"] == {"rmse_N", "rmse_Nm", "lag_s", "bias_N", "noise_N", "us_per_sample", "error",
+                                     "flagged", "rmse_unflagged_N", "rmse_unflagged_Nm", "notes"}
     assert {"truth", "disturbances", "events"} <= set(compare)
 
 
