@@ -13,7 +13,10 @@ The bounds sit between today's code and the code before this work, measured on t
 * ``palletrone-review F.mcap`` on that file (and on ``bench_review.py``'s 60 s flight): growth 144-162 MiB (8 runs),
   185-193 MiB before (the raw streams queued unflushed in Rerun, the loader's decoded parts beside the joined
   arrays, the comparison and the identification at once) -> bound 175 MiB. On the 10-minute flight the same change
-  is 1916 -> ~1370 MiB (``benchmarks/bench_review.py``).
+  is 1916 -> ~1370 MiB (``benchmarks/bench_review.py``). 2026-12-21: the review gained the best post-flight
+  estimate (``ident.best``: zero-phase, its residual and the actuators' dynamics, issue 15) and grew to 180 MiB on
+  this test (the 10-minute review's peak stayed at 1205-1235 MiB, the code before this stop's 1223-1264 MiB,
+  alternating) -> bound 195 MiB.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 SECONDS = 60
 SIMULATE_GROWTH_MIB = 150.0
-REVIEW_GROWTH_MIB = 175.0
+REVIEW_GROWTH_MIB = 195.0
 
 # measures the command after its imports: the peak RSS reset once warmed up, VmHWM read at the end
 _MEASURE = r"""
