@@ -274,6 +274,14 @@ def _split(values: FloatArray) -> tuple[dict[str, float | None], dict[str, float
     return _per_channel(values[:3], FORCES), _per_channel(values[3:], ("tz",))
 
 
+def _rms_diff(a: FloatArray, b: FloatArray, rows: BoolArray) -> FloatArray:
+    """Per column, the RMS of ``a - b`` (N, k) over ``rows`` (N,) (NaN where ``rows`` has none): a column at a time,
+    so no (N, k) temporaries beside the estimators' outputs (the review's memory)."""
+    if not rows.any():
+        return np.full(a.shape[1], np.nan)
+    return np.array([np.sqrt(np.mean((a[rows, j] - b[rows, j]) ** 2)) for j in range(a.shape[1])])
+
+
 def _masked_mean(x: FloatArray, mask: BoolArray, min_n: int) -> FloatArray:
     if mask.sum() < min_n:
         return np.full(x.shape[1], np.nan)
@@ -465,9 +473,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
         h = o.human
         fig = EstimatorFigures(us_per_sample=o.us_per_sample, seconds=o.seconds, notes=o.notes)
         if truth is not None:
-            # per channel: no (N, 4) temporaries beside the estimators' outputs
-            fig.rmse_N, fig.rmse_Nm = _split(np.array([np.sqrt(np.mean((h[valid, j] - truth[valid, j]) ** 2))
-                                                       for j in range(4)]))
+            fig.rmse_N, fig.rmse_Nm = _split(_rms_diff(h, truth, valid))
             lags = []
             for j in range(4):
                 moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
@@ -485,9 +491,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
             fig.flagged["any"] = float(np.mean(anyf[valid]))
             if truth is not None:
                 keep = valid & ~anyf
-                fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(np.array(
-                    [np.sqrt(np.mean((h[keep, j] - truth[keep, j]) ** 2)) if keep.any() else np.nan
-                     for j in range(4)]))
+                fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(_rms_diff(h, truth, keep))
         if events:
             ref = h - truth if truth is not None else h
             peaks = np.zeros(4)
@@ -503,9 +507,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     for name, o in outputs.items():
         if name == ref_name:
             continue
-        ref = outputs[ref_name].human
-        agreement.rms_diff[name] = _split(np.array([np.sqrt(np.mean((o.human[valid, j] - ref[valid, j]) ** 2))
-                                                    for j in range(4)]))  # per channel: no (N, 4) temporaries
+        agreement.rms_diff[name] = _split(_rms_diff(o.human, outputs[ref_name].human, valid))
     # the flight's one event timeline (ident.events): the same contacts, cargo events and disturbances as
     # palletrone-ident's and the review's; its disturbances scored against the external wrench's truth, if any
     timeline = flight_events(flight)
