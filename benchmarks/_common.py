@@ -20,6 +20,7 @@ import hashlib
 import os
 import shlex
 import subprocess
+import sys
 import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
@@ -216,3 +217,14 @@ def write_readme(path: Path, block: str, body: str) -> None:
 def add_readme_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--readme", type=Path, nargs="?", const=README, default=None, metavar="PATH",
                     help=f"also replace this script's block in the README (default {README.relative_to(ROOT)})")
+
+
+def publish_table(args: argparse.Namespace, block: str, prov: Provenance, text: str) -> None:
+    """A table script's output: into the README's ``block`` under its provenance line (``--readme``), else to
+    ``--output``, else to stdout."""
+    if args.readme:
+        write_readme(args.readme, block, f"{prov.line()}\n\n{text}")
+    elif args.output:
+        args.output.write_text(text, encoding="utf-8")
+    else:
+        sys.stdout.write(text)

@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
+from benchmarks._common import Provenance, add_readme_option, publish_table  # noqa: E402
 from ident.compare import compare_flight, jsonable  # noqa: E402
 from palletrone_logs import FlightLog, load  # noqa: E402
 from palletrone_logs.samples import sample_path  # noqa: E402
@@ -154,12 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     prov = Provenance.start(__file__, argv, PACKAGES)
     text = table(rows(args.random))
     prov.finish()
-    if args.readme:
-        write_readme(args.readme, README_BLOCK, f"{prov.line()}\n\n{text}")
-    elif args.output:
-        args.output.write_text(text, encoding="utf-8")
-    else:
-        sys.stdout.write(text)
+    publish_table(args, README_BLOCK, prov, text)
     return 0
 
 
