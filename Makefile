@@ -6,7 +6,7 @@ PY ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 
-.PHONY: review test install install-dev browser lint bench baselines fuzz clean
+.PHONY: review test install install-dev browser lint bench accuracy baselines fuzz clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -38,6 +38,9 @@ bench: install-dev
 	$(BIN)/python benchmarks/bench_ident.py --markdown benchmarks/out/ident.md
 	$(BIN)/python benchmarks/bench_compare.py --markdown benchmarks/out/compare.md
 	$(BIN)/python benchmarks/bench_review.py --markdown benchmarks/out/review.md
+
+accuracy: install-dev
+	$(BIN)/python benchmarks/bench_accuracy.py --flights 200 --seed 0 --jobs 2 --quiet --markdown benchmarks/out/accuracy.md > /dev/null
 
 fuzz: install-dev
 	$(BIN)/python benchmarks/fuzz_readers.py --cases 10000 --seed 1 --markdown benchmarks/out/fuzz_readers.md

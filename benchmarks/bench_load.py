@@ -1,11 +1,12 @@
-"""Benchmark: ``palletrone_logs.load`` against a plain rosbags read of the same flight, per ROS log format.
+"""Benchmark: ``palletrone_logs.load`` against a plain rosbags (ROS formats) or pyulog (PX4 ULog) read of the same
+flight, per log format.
 
 What is measured
 ----------------
 A synthetic flight (``--minutes``, default 10; seeded) in the project's topic layout: 1 kHz ``imu``, ``actuators``,
 ``wrench_cmd`` and ``onboard_estimate`` and 200 Hz ``pose`` (about 2.5 M messages for 10 minutes). It is written once
 per format with :func:`palletrone_logs.writers.write` (``.mcap`` ROS 2 bare MCAP, ``.db3`` rosbag2 sqlite3, ``.bag``
-ROS 1) and cached in ``--out-dir``.
+ROS 1, ``.ulg`` PX4 ULog in the px4-palletrone layout) and cached in ``--out-dir``.
 
 For every format, in the same run and alternating, each of ``--repeat`` times in a fresh Python subprocess:
 
@@ -13,7 +14,10 @@ For every format, in the same run and alternating, each of ``--repeat`` times in
 * **baseline**: ``rosbags.highlevel.AnyReader([path])``, and for every message ``reader.deserialize(raw, msgtype)``,
   the same numeric fields (header stamp and the stream's channels) appended to Python lists, then ``np.array``.
   ``AnyReader`` opens all three files as they are (a bare ``.db3`` goes through ``rosbags.rosbag2.Reader``'s sqlite3
-  storage, a bare ``.mcap`` through its MCAP storage).
+  storage, a bare ``.mcap`` through its MCAP storage). For ULog the baseline is ``pyulog.ULog(path)`` (the parser
+  ours uses too) and the same arrays extracted by hand from its per-topic numpy fields (stamps ``timestamp * 1000 +
+  palletrone_ns``, ``np.column_stack`` of the fields, the topics of one stream side by side): what ours adds over
+  pyulog is the overhead measured (target ≤ 1.5×).
 
 Each child imports the same modules first (numpy, palletrone_logs and the mcap/rosbags/compression modules either
 path uses) and then times only the load call with ``time.perf_counter``; the table shows medians. Peak RSS is the
@@ -25,8 +29,8 @@ The files are read once before timing, so every run reads from a warm page cache
 saves its arrays (after its peak RSS has been taken) and the parent checks that ours equal the baseline's: imu accel
 is asserted with ``np.array_equal``, every other stream is compared and reported.
 
-Targets shown beside the numbers: baseline/ours >= 5x and >= 1 M messages/s on ROS 2 MCAP; peak RSS increment
-<= 3x the decoded arrays (all formats).
+Targets shown beside the numbers: baseline/ours >= 5x and >= 1 M messages/s on ROS 2 MCAP; ours/pyulog <= 1.5x on
+ULog; peak RSS increment <= 3x the decoded arrays (all formats).
 
 Usage::
 
@@ -63,14 +67,15 @@ from benchmarks._common import Provenance, add_readme_option, file_note, fingerp
 
 PACKAGES = ("palletrone_logs",)  # what the benchmark exercises (the code fingerprint covers these)
 README_BLOCK = "bench-load"
-SUFFIXES = {"mcap": ".mcap", "db3": ".db3", "bag": ".bag"}
-FORMAT_NAMES = {"mcap": "ROS 2 MCAP", "db3": "rosbag2 sqlite3", "bag": "ROS 1 bag"}
+SUFFIXES = {"mcap": ".mcap", "db3": ".db3", "bag": ".bag", "ulog": ".ulg"}
+FORMAT_NAMES = {"mcap": "ROS 2 MCAP", "db3": "rosbag2 sqlite3", "bag": "ROS 1 bag", "ulog": "PX4 ULog (pyulog)"}
 T0_NS = 1_700_000_000 * 10**9
 MIB = 2**20
 
 TARGET_SPEEDUP = 5.0
 TARGET_RATE = 1_000_000.0
 TARGET_RSS_RATIO = 3.0
+TARGET_ULOG_OVERHEAD = 1.5  # ours / (pyulog + extraction by hand)
 
 Arrays = dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]
 
@@ -81,7 +86,8 @@ Arrays = dict[str, tuple[NDArray[np.int64], NDArray[np.float64]]]
 
 SHARED_IMPORTS = (
     "palletrone_logs", "palletrone_logs.sources", "mcap.reader", "mcap.stream_reader", "zstandard", "lz4.frame",
-    "rosbags.highlevel", "rosbags.rosbag1", "rosbags.rosbag2", "rosbags.typesys",
+    "rosbags.highlevel", "rosbags.rosbag1", "rosbags.rosbag2", "rosbags.typesys", "pyulog",
+    "palletrone_logs.ulog",
 )
 
 
@@ -231,10 +237,39 @@ BASELINE_FIELDS: dict[str, tuple[str, Callable[[Any], tuple[float, ...]]]] = {
 }
 
 
+# stream -> the ULog topics and fields (canonical channel order) of the px4-palletrone layout, written out by hand
+ULOG_FIELDS: dict[str, list[tuple[str, list[str]]]] = {
+    "imu": [("sensor_combined", [f"accelerometer_m_s2[{i}]" for i in range(3)] + [f"gyro_rad[{i}]" for i in range(3)])],
+    "pose": [("vehicle_local_position", ["x", "y", "z"]), ("vehicle_attitude", [f"q[{i}]" for i in range(4)])],
+    "actuators": [("thrust_command", [f"thrust_command[{i}]" for i in range(4)]),
+                  ("servo_angle", [f"servo_angle[{i}]" for i in range(4)])],
+    "wrench_cmd": [("wrench_command", ["fx_d", "fy_d", "fz_d", "tr_d", "tp_d", "ty_d"])],
+    "onboard_estimate": [("palletrone_onboard_estimate", ["dob_fx", "dob_fy", "dob_fz"]),
+                         ("torque_dhat", ["xyz[0]", "xyz[1]", "xyz[2]"]),
+                         ("palletrone_onboard_estimate", ["human_fx", "human_fy", "human_fz", "human_tz"])],
+}
+
+
+def load_baseline_ulog(path: Path) -> Arrays:
+    """pyulog.ULog + the same arrays by hand: stamps from ``timestamp`` (+ ``palletrone_ns``), fields stacked."""
+    import pyulog
+
+    u = pyulog.ULog(str(path))
+    data = {d.name: d.data for d in u.data_list if d.multi_id == 0}
+    out: Arrays = {}
+    for stream, parts in ULOG_FIELDS.items():
+        first = data[parts[0][0]]
+        t = first["timestamp"].astype(np.int64) * 1000 + first["palletrone_ns"].astype(np.int64)
+        out[stream] = (t, np.column_stack([data[topic][f] for topic, fields in parts for f in fields]))
+    return out
+
+
 def load_baseline(path: Path) -> Arrays:
-    """rosbags AnyReader + per-message deserialize + Python lists + np.array."""
+    """rosbags AnyReader + per-message deserialize + Python lists + np.array (pyulog for a ULog)."""
     from rosbags.highlevel import AnyReader
 
+    if path.suffix == ".ulg":
+        return load_baseline_ulog(path)
     stamps: dict[str, list[int]] = {}
     rows: dict[str, list[tuple[float, ...]]] = {}
     with AnyReader([path]) as reader:
@@ -340,6 +375,8 @@ def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Nam
         inc = r["ours_rss"] - imports_rss
         ratio = inc / r["array_bytes"]
         speed_s = f"{speed:.1f}×" + (f" {_mark(speed >= TARGET_SPEEDUP)}" if mcap else "")
+        if r["format"] == "ulog":  # the overhead of ours over pyulog + extraction by hand
+            speed_s = f"{speed:.2f}× (ours {1 / speed:.2f}× pyulog) {_mark(1 / speed <= TARGET_ULOG_OVERHEAD)}"
         rate_s = f"{rate / 1e6:.2f} M" + (f" {_mark(rate >= TARGET_RATE)}" if mcap else "")
         eq = "imu accel ✓, all streams ✓" if r["all_equal"] else f"imu accel ✓; differ: {', '.join(r['differ'])}"
         lines.append(
@@ -348,13 +385,15 @@ def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Nam
             f"| {ratio:.2f}× {_mark(ratio <= TARGET_RSS_RATIO)} | {r['baseline_rss'] / MIB:.0f} | {eq} |")
     meta = (f"Import-only child peak RSS {imports_rss / MIB:.0f} MiB (subtracted for the increment). "
             f"Python {platform.python_version()}, numpy {np.__version__}, rosbags {_version('rosbags', rosbags)}, "
+            f"pyulog {_version('pyulog', None)}, "
             f"{_ncpu()} CPUs, load average at the end {_load():.2f}. Files: {files}; read once before timing (warm "
             "page cache); ours and the baseline alternate.")
     every = "; ".join(f"{FORMAT_NAMES[r['format']]} ours {', '.join(f'{x:.2f}' for x in r['ours_all'])}, baseline "
                       f"{', '.join(f'{x:.1f}' for x in r['baseline_all'])}" for r in results)
     meta += f" Every run (s, in order): {every}."
     targets = (f"Targets: baseline/ours ≥ {TARGET_SPEEDUP:g}× and ≥ {TARGET_RATE / 1e6:g} M msg/s on ROS 2 MCAP "
-               f"(✓/✗ shown there only); RSS increment ≤ {TARGET_RSS_RATIO:g}× the decoded arrays (all formats).")
+               f"(✓/✗ shown there only); on ULog ours ≤ {TARGET_ULOG_OVERHEAD:g}× pyulog + extraction by hand; RSS "
+               f"increment ≤ {TARGET_RSS_RATIO:g}× the decoded arrays (all formats).")
     return "\n".join([title, "", prov.line(), "", *lines, "", meta, targets]) + "\n"
 
 
@@ -466,7 +505,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the synthetic flight (default 10)")
     ap.add_argument("--repeat", type=int, default=3, help="runs per loader and format (default 3)")
-    ap.add_argument("--formats", default="mcap,db3,bag", help="comma-separated subset of mcap,db3,bag")
+    ap.add_argument("--formats", default="mcap,db3,bag,ulog", help="comma-separated subset of mcap,db3,bag,ulog")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out", help="where the logs are cached")
     ap.add_argument("--markdown", type=Path, default=None, help="also write the result table to this file")
     add_readme_option(ap)

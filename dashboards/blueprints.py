@@ -70,8 +70,13 @@ def estimators_layout(p: Paths) -> rrb.Container:
     )
 
 
-def identification_layout(p: Paths) -> rrb.Container:
-    """Mass over time (segments, routes, recursive estimate, per-sample bins, truth), inertia, FRF, summary."""
+def identification_layout(p: Paths, parameters: bool = False) -> rrb.Container:
+    """Mass over time (segments, routes, recursive estimate, per-sample bins, truth), inertia, FRF, summary;
+    ``parameters``: the log's own parameters and their changes too (a PX4 ULog, ``log/…``)."""
+    logged: list[rrb.Container] = []
+    if parameters:
+        logged = [rrb.Vertical(rrb.TextDocumentView(name="Parameters (the log's own)", origin=p("log", "parameters")),
+                               rrb.TextLogView(name="Parameter changes and logger dropouts", origin=p("log")))]
     return rrb.Vertical(
         rrb.Horizontal(
             rrb.TimeSeriesView(name="Mass (kg): segments, routes, recursive estimate, truth", origin=p("ident"),
@@ -82,6 +87,7 @@ def identification_layout(p: Paths) -> rrb.Container:
         rrb.Horizontal(
             rrb.Spatial2DView(name="Frequency response (Eq. 10, 11)", origin=p("ident", "frf")),
             rrb.TextDocumentView(name="Summary", origin=p("summary")),
+            *logged,
         ),
         name="Identification",
     )
@@ -117,14 +123,66 @@ def blueprint_name(name: str) -> str:
     raise UnknownBlueprintError(f"unknown blueprint {name!r}; choose one of {', '.join(BLUEPRINTS)}")
 
 
-def blueprint(active: str = "Review", root: str = "", *, replayed_reference: bool = False) -> rrb.Blueprint:
+def blueprint(active: str = "Review", root: str = "", *, replayed_reference: bool = False,
+              parameters: bool = False) -> rrb.Blueprint:
     """All four layouts as tabs, ``active`` shown first; side panels collapsed, the time panel on ``flight_time``.
-    ``replayed_reference``: the Review plots the replayed admittance reference (for a log without ``reference``)."""
+    ``replayed_reference``: the Review plots the replayed admittance reference (for a log without ``reference``);
+    ``parameters``: the Identification tab shows the log's own parameters (:func:`dashboards.record.log_parameters`)."""
     name = blueprint_name(active)
     p = Paths(root)
-    layouts = [review_layout(p, replayed_reference)] + [build(p) for k, build in BLUEPRINTS.items() if k != "Review"]
+    layouts = [review_layout(p, replayed_reference)] + [
+        identification_layout(p, parameters) if k == "Identification" else build(p)
+        for k, build in BLUEPRINTS.items() if k != "Review"]
     return rrb.Blueprint(
         rrb.Tabs(*layouts, active_tab=list(BLUEPRINTS).index(name)),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=FLIGHT_TIME),
+    )
+
+
+FLIGHTS_TABS = ("Flights", "Diff")
+"""The multi-flight review's own tabs (:func:`flights_blueprint`), before one tab per flight."""
+
+
+def flights_layout(names: list[str], flight_colors: list[tuple[int, int, int]]) -> rrb.Container:
+    """The Flights tab: one plot per overlay quantity (:data:`dashboards.flights.OVERLAYS`), one line per flight in
+    its colour, named by the flight (the legend lists the flights)."""
+    from .flights import OVERLAYS, ROOT
+
+    views = []
+    for key, title in OVERLAYS:
+        paths = [f"/{ROOT}/{n}/overlay/{key}" for n in names]
+        overrides: dict[Any, Any] = {p: rr.SeriesLines(colors=[c], names=[n])
+                                     for p, c, n in zip(paths, flight_colors, names, strict=True)}
+        views.append(rrb.TimeSeriesView(name=title, origin=f"/{ROOT}", contents=paths, overrides=overrides))
+    return rrb.Grid(*views, grid_columns=3, name="Flights")
+
+
+def flights_blueprint(names: list[str], flight_colors: list[tuple[int, int, int]], *, active: str = "Flights",
+                      replayed_reference: dict[str, bool] | None = None,
+                      parameters: dict[str, bool] | None = None) -> rrb.Blueprint:
+    """The multi-flight review's blueprint: the Flights tab (:func:`flights_layout`), the Diff document, then one tab
+    per flight holding its four single-flight layouts under ``/flights/<name>``. ``active``: ``Flights``,
+    ``Diff`` or a single-flight layout (:data:`BLUEPRINTS`, shown for the first flight)."""
+    from .flights import ROOT
+
+    tabs: list[rrb.Container] = [flights_layout(names, flight_colors),
+                                 rrb.Vertical(rrb.TextDocumentView(name="What differs between the flights",
+                                                                   origin="/diff"), name="Diff")]
+    want = active.strip().lower()
+    inner = 0
+    top = next((i for i, k in enumerate(FLIGHTS_TABS) if k.lower() == want), None)
+    if top is None:
+        inner = list(BLUEPRINTS).index(blueprint_name(active))
+        top = len(FLIGHTS_TABS)
+    for n in names:
+        p = Paths(f"/{ROOT}/{n}")
+        layouts = [review_layout(p, (replayed_reference or {}).get(n, False)), estimators_layout(p),
+                   identification_layout(p, (parameters or {}).get(n, False)), actuators_layout(p)]
+        tabs.append(rrb.Tabs(*layouts, active_tab=inner, name=n))
+    return rrb.Blueprint(
+        rrb.Tabs(*tabs, active_tab=top),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         rrb.TimePanel(state="collapsed", timeline=FLIGHT_TIME),

@@ -1,15 +1,22 @@
 """``palletrone-review``: the post-flight review in the Rerun viewer (the main job).
 
-    palletrone-review [LOG] [--topics F] [--profile NAME] [--set K=V ...] [-o OUT.rrd]
+    palletrone-review [LOG ...] [--topics F] [--profile NAME] [--set [FLIGHT:]K=V ...] [-o OUT.rrd]
                       [--spawn | --connect URL | --serve-web [--bind ADDR] [--web-port N] [--grpc-port N]]
-                      [--screenshot OUT.png] [--blueprint Review|Estimators|Identification|Actuators]
-                      [--no-compare] [--no-progress] [--debug]
+                      [--screenshot OUT.png] [--blueprint Review|Estimators|Identification|Actuators|Flights|Diff]
+                      [--align start|takeoff|push|cargo|offset:NAME=S[,NAME=S...]] [--flight-profile NAME=PROFILE]
+                      [--json] [--no-compare] [--no-progress] [--debug]
 
 Without LOG the bundled sample flight (``exp3-cargo``) is reviewed. Headless by default: writes ``OUT.rrd`` (default
 ``review.rrd``), prints the summary and how to open it. ``--spawn`` opens the native viewer on it (on a machine without
 a display it says so and exits 1, the ``.rrd`` still written); ``--connect URL`` also streams to a running viewer;
 ``--serve-web`` serves it to the web viewer (127.0.0.1 unless ``--bind``) until Ctrl-C; ``--screenshot`` renders the
 web viewer in headless Chromium into a PNG.
+
+Several LOGs (or a directory: every flight log in it, found as ``palletrone-ident batch`` finds them) make one
+multi-flight review (:mod:`dashboards.flights`): each flight under ``flights/<name>/``, aligned by ``--align``, the
+Flights blueprint first, and the ``diff`` of the flights (``--json`` prints it as JSON on stdout, the rest of the
+output then going to stderr). ``--set FLIGHT:KEY=VALUE`` and ``--flight-profile FLIGHT=PROFILE`` set one flight's
+parameters.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from palletrone_logs import OutputError, clikit, load
 from palletrone_logs.outputs import check_output
@@ -30,8 +38,8 @@ from replay.params import apply_overrides, load_profile
 # user set wins (RUST_LOG=warn brings Rerun's lines back).
 os.environ.setdefault("RUST_LOG", "off")
 
-from .blueprints import BLUEPRINTS, blueprint_name
-from .errors import ViewerError
+from .blueprints import BLUEPRINTS, FLIGHTS_TABS, blueprint_name
+from .errors import FlightNameError, UnknownBlueprintError, ViewerError
 from .review import progress_bar, review_log, write_review
 
 PROG = "palletrone-review"
@@ -50,10 +58,18 @@ def port(text: str) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog=PROG, description="Post-flight review of a Palletrone flight in the Rerun viewer.")
-    p.add_argument("log", nargs="?", help="flight log (default: the bundled sample flight exp3-cargo)")
+    p.add_argument("log", nargs="*", help="flight log(s) or directories of them (default: the bundled sample flight "
+                   "exp3-cargo); several make one multi-flight review")
     p.add_argument("--topics", metavar="FILE", help="TOML topic map")
     p.add_argument("--profile", default="paper", help="parameter profile (default: paper)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    p.add_argument("--set", action="append", metavar="[FLIGHT:]KEY=VALUE", help="override a parameter (repeatable; "
+                   "FLIGHT: for that flight only)")
+    p.add_argument("--flight-profile", action="append", metavar="FLIGHT=PROFILE",
+                   help="the parameter profile of one flight of a multi-flight review (repeatable)")
+    p.add_argument("--align", metavar="MODE", help="flight_time zero of each flight: start (default), takeoff, push, "
+                   "cargo, or offset:NAME=SECONDS[,NAME=SECONDS...]")
+    p.add_argument("--json", action="store_true", help="print the flights' diff as JSON on stdout (the summary then "
+                   "goes to stderr)")
     p.add_argument("-o", "--output", default="review.rrd", metavar="OUT.rrd", help="recording to write "
                    "(default: review.rrd)")
     mode = p.add_mutually_exclusive_group()
@@ -65,15 +81,49 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--web-port", type=port, default=9090, help="--serve-web page port (default: 9090)")
     p.add_argument("--grpc-port", type=port, default=9876, help="--serve-web data port (default: 9876)")
     p.add_argument("--screenshot", metavar="OUT.png", help="render the review in headless Chromium into a PNG")
-    p.add_argument("--blueprint", default="Review", help=f"layout shown first: {', '.join(BLUEPRINTS)}")
+    p.add_argument("--blueprint", help=f"layout shown first: {', '.join(BLUEPRINTS)} (default Review); with several "
+                   f"flights also {', '.join(FLIGHTS_TABS)} (default Flights)")
     p.add_argument("--no-compare", action="store_true", help="DOB replay only (skip the estimator comparison)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     clikit.add_debug(p)
     return p
 
 
+def flight_paths(logs: Sequence[str], warnings: list[str]) -> list[Path]:
+    """The flight logs the LOG arguments name: one LOG that is a file (or a rosbag2 directory) is itself, as ever;
+    directories are searched as ``palletrone-ident batch`` searches them (:func:`ident.batch.find_logs`)."""
+    if not logs:
+        return [default_flight()]
+    if len(logs) == 1 and not (Path(logs[0]).is_dir() and not (Path(logs[0]) / "metadata.yaml").is_file()):
+        return [Path(logs[0])]
+    from ident.batch import find_logs
+
+    found = find_logs(logs, warnings=warnings)
+    if not found:
+        raise FlightNameError(f"no flight logs found in {', '.join(logs)}")
+    return found
+
+
+def _flight_scoped(args: argparse.Namespace) -> bool:
+    return bool(args.flight_profile) or any(":" in s.partition("=")[0] for s in args.set or [])
+
+
 def handle(args: argparse.Namespace) -> int:
-    active = blueprint_name(args.blueprint)
+    warnings: list[str] = []
+    paths = flight_paths(args.log, warnings)
+    for w in warnings:
+        print(f"{PROG}: warning: {w}", file=sys.stderr)
+    multi = len(paths) > 1
+    if multi and (args.blueprint or "Flights").strip().lower() in (t.lower() for t in FLIGHTS_TABS):
+        active = next(t for t in FLIGHTS_TABS if t.lower() == (args.blueprint or "Flights").strip().lower())
+    elif multi and args.blueprint and args.blueprint.strip().lower() not in (k.lower() for k in BLUEPRINTS):
+        raise UnknownBlueprintError(f"unknown blueprint {args.blueprint!r}; choose one of "
+                                    f"{', '.join([*FLIGHTS_TABS, *BLUEPRINTS])}")
+    else:
+        active = blueprint_name(args.blueprint or "Review")
+    from .flights import parse_align
+
+    align = parse_align(args.align) if args.align else None
     if args.bind != "127.0.0.1" and not args.serve_web:
         raise ViewerError("--bind only applies to --serve-web")
     if args.serve_web:  # before the review is computed: a busy port is an error now, not after minutes of work
@@ -100,35 +150,31 @@ def handle(args: argparse.Namespace) -> int:
             print(f"{PROG}: --spawn: {spawn_problem}; the review is written to {args.output} but no viewer will "
                   f"open. Open it on a machine with a display (rerun {args.output}) or use --serve-web.",
                   file=sys.stderr)
-    path = Path(args.log) if args.log else default_flight()
-    inputs = [path, args.topics, args.profile]
+    inputs = [*paths, args.topics, args.profile]
     check_output(args.output, inputs=inputs)  # before the work: never a directory, never the input itself
     if args.screenshot:
         if Path(args.screenshot).resolve() == Path(args.output).resolve():
             raise OutputError(Path(args.screenshot), "is also the -o recording; give the screenshot another name")
         check_output(args.screenshot, inputs=inputs)
-    params = apply_overrides(load_profile(args.profile), args.set or [])
-    bar = progress_bar(False if args.no_progress else None, desc=PROG)
-    try:
-        bar.set_postfix_str(f"loading {path.name}")
-        log = load(path, args.topics)
-        bar.update(1)
-        data = review_log(log, params, compare=not args.no_compare, strict=args.debug, progress=bar)
-        result = write_review(data, args.output, active=active, connect=args.connect, progress=bar, inputs=inputs)
-    finally:
-        bar.close()
+    if multi:
+        summary, n_series, diff = _review_flights(args, paths, align, active, inputs)
+    else:
+        summary, n_series, diff = _review_one(args, paths[0], align, active, inputs)
     out = Path(args.output)
-    print(result.summary)
+    text = sys.stderr if args.json else sys.stdout
+    if args.json:
+        print(clikit.dumps(diff))
+    print(summary, file=text)
     size = out.stat().st_size / 2**20
-    print(f"wrote {out} ({len(result.counts)} time series, {size:.1f} MiB); open it with: rerun {out}")
+    print(f"wrote {out} ({n_series} time series, {size:.1f} MiB); open it with: rerun {out}", file=text)
     if args.connect:
-        print(f"streamed to the viewer at {args.connect}")
+        print(f"streamed to the viewer at {args.connect}", file=text)
     status = clikit.EXIT_OK
     if args.screenshot:
         from .viewer import screenshot
 
         png = screenshot(out, Path(args.screenshot))
-        print(f"wrote {png} (the {active} blueprint in the web viewer, headless Chromium)")
+        print(f"wrote {png} (the {active} blueprint in the web viewer, headless Chromium)", file=text)
     if args.spawn:
         if spawn_problem:
             status = clikit.EXIT_FAIL
@@ -136,12 +182,78 @@ def handle(args: argparse.Namespace) -> int:
             from .viewer import spawn_viewer
 
             spawn_viewer(out)
-            print(f"opened the Rerun viewer on {out}")
+            print(f"opened the Rerun viewer on {out}", file=text)
     if args.serve_web:
         from .viewer import serve_forever
 
         return serve_forever(out, args.bind, args.web_port, args.grpc_port)
     return status
+
+
+def _review_one(args: argparse.Namespace, path: Path, align: Any, active: str,
+                inputs: list[Any]) -> tuple[str, int, dict[str, Any]]:
+    """Today's single review of ``path`` (``--align`` moves its flight_time zero); (summary, series, diff)."""
+    from .flights import flight_figures, flight_names, flight_zero, flights_diff, params_for
+
+    name = flight_names([path])[0]
+    if _flight_scoped(args):
+        params = params_for([name], load_profile(args.profile), args.set or [], args.flight_profile or [])[name]
+    else:
+        params = apply_overrides(load_profile(args.profile), args.set or [])
+    bar = progress_bar(False if args.no_progress else None, desc=PROG)
+    try:
+        bar.set_postfix_str(f"loading {path.name}")
+        log = load(path, args.topics)
+        bar.update(1)
+        data = review_log(log, params, compare=not args.no_compare, strict=args.debug, progress=bar)
+        zero, problem = (None, None) if align is None else flight_zero(data, align, name)
+        if problem:
+            print(f"{PROG}: warning: {problem}", file=sys.stderr)
+        result = write_review(data, args.output, active=active, connect=args.connect, progress=bar, inputs=inputs,
+                              flight_zero_ns=zero)
+    finally:
+        bar.close()
+    diff: dict[str, Any] = {}
+    if args.json:
+        from .flights import Align, flight_colors
+
+        a = align or Align()
+        diff = flights_diff([flight_figures(name, flight_colors(1)[0], data, zero or (log.t_start_ns or 0), a,
+                                            problem)])
+    return result.summary, len(result.counts), diff
+
+
+def _review_flights(args: argparse.Namespace, paths: list[Path], align: Any, active: str,
+                    inputs: list[Any]) -> tuple[str, int, dict[str, Any]]:
+    """The multi-flight review of ``paths`` (:func:`dashboards.flights.write_flights`); (summary, series, diff)."""
+    from .flights import Align, flight_names, params_for, write_flights
+    from .review import STEPS
+
+    names = flight_names(paths)
+    a = align or Align()
+    a.check_names(names)
+    params = params_for(names, load_profile(args.profile), args.set or [], args.flight_profile or [])
+    bar = progress_bar(False if args.no_progress else None, desc=PROG)
+    if hasattr(bar, "total"):
+        bar.total = STEPS * len(paths)
+
+    def analyse(name: str) -> Any:
+        def compute(log: Any) -> Any:
+            bar.set_postfix_str(f"{name}: analysing")
+            return review_log(log, params[name], compare=not args.no_compare, strict=args.debug, progress=bar)
+        return compute
+
+    try:
+        flights = []
+        for p, n in zip(paths, names, strict=True):  # every log loaded first: a file that cannot be read fails now
+            bar.set_postfix_str(f"loading {p.name}")
+            flights.append((n, load(p, args.topics), analyse(n)))
+            bar.update(1)
+        result = write_flights(flights, args.output, align=a, active=active, connect=args.connect, inputs=inputs,
+                               progress=bar)
+    finally:
+        bar.close()
+    return result.summary, len(result.counts), result.diff
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -44,6 +44,9 @@ IntArray = NDArray[np.int64]
 T = TypeVar("T")
 CHANNELS = ("fx", "fy", "fz", "tz")  # the human wrench at the handle: force N (body FRD), yaw torque N·m
 REVIEW_ESTIMATORS = ("dob", "kf", "ukf", "momentum", "zero-phase")
+EARLY_ESTIMATORS = ("ukf",)
+"""Of :data:`REVIEW_ESTIMATORS`, those started as soon as the log passed its quality checks, each in a thread of its
+own (the UKF: ~8 s of a 10-minute 1 kHz flight, the comparison's critical path; issue 13)."""
 """The estimators the review compares (see the module docstring); the last is :data:`ident.best.BEST_ESTIMATOR`."""
 BEST_RATE_HZ = 100.0
 """Hz: the best post-flight estimate is logged at most this often (every k-th IMU sample): it is low-passed at 10 Hz
@@ -206,10 +209,10 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
     import inspect
 
     # prepare() has gated the log: the comparison need not run the quality checks again (when it takes the flag),
-    # and only the estimators' human wrenches are shown
+    # only the estimators' human wrenches are shown, and not the mass what-if (compare's report)
     accepted = inspect.signature(fn).parameters
     kwargs = {k: v for k, v in (("quality_checked", True), ("keep_outputs", False),
-                                ("estimators", REVIEW_ESTIMATORS)) if k in accepted}
+                                ("estimators", REVIEW_ESTIMATORS), ("what_if", False)) if k in accepted}
     try:
         result = fn(flight, None, **kwargs)
         report = dict(result.report)
@@ -306,12 +309,20 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     ests: Estimators | Future[Estimators] | None = None
     ident: Identification | None = None
     flight = FlightAnalysis(log, params)  # the flight analysed once: one cleaning, one replay, shared by every part
+    identified = threading.Event()  # the comparison (but for the estimators started early) waits for it
     lacks = _needs_estimate(log)
     q = quality_report(log, nominal_mass_kg=params.nominal.mass)  # first: its unit/frame checks gate the analyses
     refused = ""
     if q.frame_checks:
         names = ", ".join(dict.fromkeys(c["name"] for c in q.frame_checks))
         refused = f"refused: the log fails the quality check(s) {names} (see the warnings): its figures would be wrong"
+    if compare and not lacks and not refused:
+        # the comparison's longest estimator (the compiled UKF, which releases the GIL) starts now, beside the
+        # replay and the identification; the comparison takes its output (ident.estimators.start_estimator)
+        from ident.estimators import start_estimator
+
+        for name in EARLY_ESTIMATORS:
+            start_estimator(flight, name)
     step("estimators")
     if lacks:
         missing.append(f"estimators (DOB replay, comparison): the log lacks {lacks}")
@@ -326,12 +337,17 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
             missing.append(f"estimators: {err}")
         release_free_memory()
     if est is not None:
-        # the comparison (its compiled UKF most of all, which releases the GIL) runs beside the identification and
-        # the logging of the raw streams, on the same analysis (one replay; what both need, e.g. the mass segments,
-        # computed once: FlightAnalysis is thread-safe); the estimators are logged once it is done
-        # (ReviewData.estimators)
+        # the comparison runs in the background on the same analysis (one replay; what both need, e.g. the mass
+        # segments, computed once: FlightAnalysis is thread-safe): its UKF (EARLY_ESTIMATORS, a compiled loop that
+        # releases the GIL) from now on, beside the identification; the rest once the identification is done, beside
+        # the logging of the raw streams; the estimators are logged once it is done (ReviewData.estimators)
         dob_est = est
-        ests = in_background(lambda: compute_estimators(flight, None, dob_est, compare=compare, strict=strict))
+
+        def comparison() -> Estimators:
+            identified.wait()  # not beside the identification: both at their largest at once (issue 12's peak)
+            return compute_estimators(flight, None, dob_est, compare=compare, strict=strict)
+
+        ests = in_background(comparison)
     done()
     step("quality report")
     qwarn = list(q.warnings) + [f"{name}: {w}" for name, sq in q.streams.items() for w in sq.warnings]
@@ -349,7 +365,10 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
             if strict:
                 raise
             missing.append(f"identification failed: {type(err).__name__}: {err}")
+        finally:
+            identified.set()
         release_free_memory()
+    identified.set()
     done()
     events: dict[str, Any] | None = None
     if est is not None and ident is not None:  # the same timeline as palletrone-ident's and compare's

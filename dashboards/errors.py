@@ -17,3 +17,12 @@ class ViewerError(ReviewError, RuntimeError):
 
 class UnknownBlueprintError(ReviewError, ValueError):
     """``--blueprint`` names no blueprint of :data:`dashboards.blueprints.BLUEPRINTS`."""
+
+
+class AlignError(ReviewError, ValueError):
+    """``--align`` is not ``start``, ``takeoff``, ``push``, ``cargo`` or ``offset:NAME=SECONDS[,...]``."""
+
+
+class FlightNameError(ReviewError, ValueError):
+    """A multi-flight option (``--align offset:``, ``--set NAME:KEY=VALUE``, ``--flight-profile``) names no flight
+    of the review, or no flight log was found."""

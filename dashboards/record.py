@@ -1,6 +1,7 @@
 """Logging a review to a Rerun recording: whole columns with ``send_columns``, never row by row.
 
-Timelines: ``flight_time`` (a duration: ns since the first sample of any stream of the log) and ``log_time`` (the
+Timelines: ``flight_time`` (a duration: ns since the first sample of any stream of the log, or since the
+``--align`` instant, :mod:`dashboards.flights`) and ``log_time`` (the
 log's own clock as a wall-clock timestamp, ns since the Unix epoch). Every time-varying entity is on both.
 Static data (names, colours, the vehicle's geometry, documents, images) is logged once, static.
 
@@ -28,6 +29,9 @@ Entity tree (``ROOT`` is ``/`` or, from the Rerun importer, ``/<--entity-path-pr
     estimators/external/best/force  …/torque   Scalars: its external wrench [E_f, E_t] (N, N·m about the CoM, body FRD;
                                            the cargo is in the identified mass, not in it)
     estimators/replayed_reference        Scalars: the admittance reference replayed from the DOB (m, world NED)
+    log/parameters                       TextDocument: the log's own parameters (PX4 ULog: values at the start, the
+                                           changes); log/parameter_changes TextLog (each change at its time);
+                                           log/dropouts TextLog (the logger's dropouts, WARN)
     ident/mass/segments                  Scalars: identified mass per segment (a step: each segment's start and end)
     ident/mass/<route>                   Scalars: the same per route (force_balance, dob_bias, vertical_ls)
     ident/mass/recursive                 Scalars: recursive least-squares mass (forgetting, IMU stamps), kg
@@ -56,7 +60,7 @@ import io
 import weakref
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -99,15 +103,39 @@ ESTIMATOR_COLORS = {"truth": (240, 240, 240), "dob": (231, 76, 60), "kf": (52, 1
 
 @dataclass(frozen=True)
 class Clock:
-    """The two timelines of a review. ``t0_ns``: the log's first sample (``flight_time`` zero), ns."""
+    """The two timelines of a review. ``t0_ns``: the log's first sample (``flight_time`` zero), ns.
+
+    :meth:`piece` keeps the columns of the pieces of the last few stamp arrays it was given: the channel groups of
+    one stream, the streams of one control loop (which share their stamps, :func:`palletrone_logs.readers.share_stamps`)
+    and every estimator of the comparison (one time base) are sent with the same columns, made once."""
 
     t0_ns: int
+    _memo: dict[tuple[int, int, int], tuple[IntArray, list[rr.TimeColumn]]] = field(
+        default_factory=dict, compare=False, repr=False)
+
+    MEMO_ARRAYS = 3  # stamp arrays remembered (each as its pieces' columns: ~16 bytes per sample)
 
     def indexes(self, t_ns: IntArray) -> list[rr.TimeColumn]:
         """``flight_time`` (duration) and ``log_time`` (timestamp) columns for stamps ``t_ns`` (N,) int64 ns."""
         t = np.asarray(t_ns, dtype=np.int64)
         return [rr.TimeColumn(FLIGHT_TIME, duration=(t - self.t0_ns).astype("timedelta64[ns]")),
                 rr.TimeColumn(LOG_TIME, timestamp=t.astype("datetime64[ns]"))]
+
+    def piece(self, t_ns: IntArray, a: int, b: int) -> list[rr.TimeColumn]:
+        """:meth:`indexes` of ``t_ns[a:b]``, made once per stamp array (the same object, or a read-only array equal
+        to one seen: streams are immutable) and piece."""
+        t = np.asarray(t_ns, dtype=np.int64)
+        key = (id(t), a, b)
+        hit = self._memo.get(key)
+        if hit is not None and hit[0] is t:
+            return hit[1]
+        arrays = list(dict.fromkeys(id(v[0]) for v in self._memo.values()))
+        if id(t) not in arrays and len(arrays) >= self.MEMO_ARRAYS:  # forget the oldest array's pieces
+            for k in [k for k in self._memo if k[0] == arrays[0]]:
+                del self._memo[k]
+        cols = self.indexes(t[a:b])
+        self._memo[key] = (t, cols)
+        return cols
 
 
 @dataclass(frozen=True)
@@ -164,7 +192,7 @@ def scalars(rec: rr.RecordingStream, clock: Clock, path: str, t_ns: IntArray, va
     t = np.asarray(t_ns)
     for a in range(0, len(t), SEND_ROWS):
         piece = v[a:a + SEND_ROWS]
-        rec.send_columns(path, indexes=clock.indexes(t[a:a + SEND_ROWS]), columns=rr.Scalars.columns(scalars=piece))
+        rec.send_columns(path, indexes=clock.piece(t, a, a + SEND_ROWS), columns=rr.Scalars.columns(scalars=piece))
         sent(rec, piece.shape[0] * (piece.shape[1] + 2) * 8)  # the values and both timelines
     return len(t)
 
@@ -176,6 +204,15 @@ def euler_deg(q_wxyz: FloatArray) -> FloatArray:
     with np.errstate(invalid="ignore", divide="ignore"):
         q = q / n
     return np.asarray(np.degrees(euler_from_matrix(matrix_from_quat(q))), dtype=float)
+
+
+def group_view(s: Stream, group: Sequence[str]) -> FloatArray:
+    """Channels ``group`` of ``s`` as (N, k): a read-only view of the stream's data where they are adjacent columns in
+    that order (a whole channel group: no copy of the flight), else a copy (:meth:`Stream.columns`)."""
+    idx = [s.channels.index(c) for c in group]
+    if idx == list(range(idx[0], idx[0] + len(idx))):
+        return s.data[:, idx[0]:idx[0] + len(idx)]
+    return s.columns(*group)
 
 
 def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, params: Any) -> list[str]:
@@ -190,7 +227,7 @@ def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, p
             continue
         path = paths("signals", s.name, gname)
         names = [f"ref {c}" if s.name == "reference" else c for c in group]
-        scalars(rec, clock, path, t, s.columns(*group), names)
+        scalars(rec, clock, path, t, group_view(s, group), names)
         out.append(path)
     if s.name == "pose" and s.has("qw"):
         e = euler_deg(s.columns("qw", "qx", "qy", "qz"))
@@ -303,6 +340,46 @@ def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data
     return counts
 
 
+def log_parameters(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
+    """The log's own parameters, where its format stores them (PX4 ULog, :func:`palletrone_logs.ulog.ulog_metadata`):
+    ``log/parameters`` (TextDocument, static: the vehicle, and every parameter with its value at the start and each
+    value it was changed to during the flight, with its flight time), ``log/parameter_changes`` (TextLog: one line
+    per change, at its time) and ``log/dropouts`` (TextLog, WARN: the logger's dropouts, at their time). Nothing for
+    other logs."""
+    from palletrone_logs.ulog import ulog_metadata
+
+    um = ulog_metadata(data.log.metadata)
+    counts: dict[str, int] = {}
+    if um is None:
+        return counts
+    def fmt(v: Any) -> str:  # PX4's float parameters are float32: 0.15, not 0.15000000596046448
+        return f"{v:.7g}" if isinstance(v, float) else str(v)
+
+    t0 = data.log.t_start_ns or 0
+    changed: dict[str, list[str]] = {}
+    for t, name, value in um.parameter_changes:
+        changed.setdefault(name, []).append(f"{fmt(value)} at {(t - t0) * 1e-9:.1f} s")
+    rows = [f"| `{k}` | {fmt(v)} | {', '.join(changed.get(k, []))} |" for k, v in sorted(um.parameters.items())]
+    head = [f"**{um.vehicle}**" + (f", started {um.start_utc}" if um.start_utc else ""), "",
+            f"{len(um.parameters)} parameters, {len(um.parameter_changes)} changes during the flight, "
+            f"{len(um.dropouts)} logger dropout(s)", "", "| parameter | at the start | changed to (flight time) |",
+            "|---|---|---|"]
+    rec.log(paths("log", "parameters"), rr.TextDocument("\n".join(head + rows), media_type="text/markdown"),
+            static=True)
+    for part, items, level in (("parameter_changes", [(t, f"{n} = {fmt(v)}") for t, n, v in um.parameter_changes],
+                                "INFO"),
+                               ("dropouts", [(t, f"logger dropout: {d * 1e3:.0f} ms lost") for t, d in um.dropouts],
+                                "WARN")):
+        if not items:
+            continue
+        items.sort(key=lambda x: x[0])
+        path = paths("log", part)
+        rec.send_columns(path, indexes=clock.indexes(np.array([t for t, _ in items], dtype=np.int64)),
+                         columns=rr.TextLog.columns(text=[x for _, x in items], level=[level] * len(items)))
+        counts[path] = len(items)
+    return counts
+
+
 def log_events(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
     """``events/log`` (TextLog: one line per cargo event and disturbance, at its start) and ``events/<kind>``
     (Scalars 0/1 steps: ``contacts``, ``disturbances``, ``cargo_events``): the flight's one event timeline, the
@@ -399,16 +476,19 @@ def frf_png(frf: dict[str, Any] | None) -> bytes | None:
 
 
 def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
-               summary: str | Callable[[], str] = "", progress: Any = None) -> dict[str, int]:
+               summary: str | Callable[[], str] = "", progress: Any = None,
+               flight_zero_ns: int | None = None) -> dict[str, int]:
     """Log a whole review into ``rec``: signals, identification, events, the 3D scene, estimators and ``summary``
     (text, or a function giving it, called last). Everything that needs no comparison goes first, so it is logged
     while the comparison still running in the background (:func:`dashboards.data.prepare`) finishes.
+    ``flight_zero_ns``: the log-clock instant that is ``flight_time`` zero (default: the log's first sample; the
+    multi-flight review's ``--align``, :mod:`dashboards.flights`); ``log_time`` is the log's own clock either way.
     Returns the number of samples sent per time-series entity (the scene's entities included)."""
     from .scene import log_scene
 
     log: FlightLog = data.log
     t0 = log.t_start_ns or 0
-    clock = Clock(t0)
+    clock = Clock(t0 if flight_zero_ns is None else flight_zero_ns)
     paths = Paths(root)
     counts: dict[str, int] = {}
 
@@ -433,6 +513,7 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
     tick("logging identification")  # before the estimators: it needs no comparison, which may still be running
     counts.update(log_identification(rec, clock, paths, data, frf_plot))
     counts.update(log_events(rec, clock, paths, data))
+    counts.update(log_parameters(rec, clock, paths, data))
     tick("logging 3D scene")  # before the estimators too: it needs no comparison either
     counts.update(log_scene(rec, clock, paths, data))
     if progress is not None:

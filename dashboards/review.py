@@ -65,9 +65,12 @@ def recording_stream(recording_id: str | None = None, application_id: str = APPL
     return rr.RecordingStream(application_id, recording_id=recording_id)
 
 
-def log_to(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", progress: Any = None) -> ReviewResult:
-    """Log ``data`` into ``rec`` (whose sink is already set); the caller flushes."""
-    counts = log_review(rec, data, root=root, summary=lambda: summary_markdown(data), progress=progress)
+def log_to(rec: rr.RecordingStream, data: ReviewData, *, root: str = "", progress: Any = None,
+           flight_zero_ns: int | None = None) -> ReviewResult:
+    """Log ``data`` into ``rec`` (whose sink is already set); the caller flushes. ``flight_zero_ns``: see
+    :func:`dashboards.record.log_review`."""
+    counts = log_review(rec, data, root=root, summary=lambda: summary_markdown(data), progress=progress,
+                        flight_zero_ns=flight_zero_ns)
     return ReviewResult(data, counts, summary_text(data), None)
 
 
@@ -91,14 +94,23 @@ def _space_left(target: Path) -> str:
     return f"{free / 2**20:.1f} MiB free on its file system" + (" (the disk is full)" if free < 2**20 else "")
 
 
+def has_parameters(data: ReviewData) -> bool:
+    """Whether the log stores its own parameters (PX4 ULog), shown by the Identification tab."""
+    from palletrone_logs.ulog import ulog_metadata
+
+    return ulog_metadata(data.log.metadata) is not None
+
+
 def write_review(data: ReviewData, out: str | Path, *, active: str = "Review", connect: str | None = None,
                  recording_id: str | None = None, progress: Any = None,
-                 inputs: Iterable[str | Path | None] = ()) -> ReviewResult:
+                 inputs: Iterable[str | Path | None] = (), flight_zero_ns: int | None = None) -> ReviewResult:
     """Write the review of ``data`` to ``out`` (``.rrd``; written under a temporary name, renamed when complete;
     an existing directory or one of ``inputs`` is refused), with the ``active`` blueprint as the recording's default;
-    also stream it to the viewer at ``connect``."""
+    also stream it to the viewer at ``connect``. ``flight_zero_ns``: ``flight_time`` zero on the log's clock (default:
+    its first sample; ``--align``)."""
     target = Path(out)
-    bp = blueprint(blueprint_name(active), replayed_reference="reference" not in data.log)
+    bp = blueprint(blueprint_name(active), replayed_reference="reference" not in data.log,
+                   parameters=has_parameters(data))
     with atomic_path(target, inputs=inputs) as tmp:
         rec = recording_stream(recording_id)
         sinks: list[Any] = [rr.FileSink(str(tmp))]
@@ -109,7 +121,7 @@ def write_review(data: ReviewData, out: str | Path, *, active: str = "Review", c
             with _closing(rec, 60.0 if connect else 1e38):  # a viewer that went away must not hang us
                 if data.log.metadata.source_file:
                     rec.send_recording_name(Path(data.log.metadata.source_file).name)
-                result = log_to(rec, data, progress=progress)
+                result = log_to(rec, data, progress=progress, flight_zero_ns=flight_zero_ns)
         except RuntimeError as err:  # Rerun's file sink failed (a full disk, the file gone): no partial .rrd
             if not any(k in str(err) for k in ("File-writer", "Failed to write", "os error")):
                 raise
@@ -124,7 +136,7 @@ def stream_to_stdout(data: ReviewData, *, recording_id: str | None, application_
     """The Rerun external-importer output: the review (and its default blueprint) as an RRD stream on stdout."""
     root = normalise_root(entity_path_prefix)
     rec = recording_stream(recording_id, application_id or APPLICATION_ID)
-    rec.stdout(default_blueprint=blueprint(blueprint_name(active), root=root,
+    rec.stdout(default_blueprint=blueprint(blueprint_name(active), root=root, parameters=has_parameters(data),
                                            replayed_reference="reference" not in data.log))
     with _closing(rec):
         return log_to(rec, data, root=root)

@@ -13,6 +13,7 @@ import numpy as np
 
 from palletrone_logs.quality import rate_hz
 from palletrone_logs.schema import STREAMS
+from palletrone_logs.ulog import ulog_metadata
 
 from .data import CHANNELS, ReviewData, comparison_rows
 
@@ -100,6 +101,32 @@ def event_lines(data: ReviewData) -> list[str]:
     return lines
 
 
+def ulog_lines(data: ReviewData, shown: int = 12) -> list[str]:
+    """A PX4 log's vehicle, software and parameters (their changes during the flight first), and, when the log has
+    no wrench in newtons (a stock PX4 log: its setpoints are normalised), which analyses need one."""
+    log = data.log
+    um = ulog_metadata(log.metadata)
+    lines: list[str] = []
+    if um is not None:
+        lines.append(f"vehicle: {um.vehicle}" + (f", started {um.start_utc}" if um.start_utc else ""))
+        t0 = log.t_start_ns or 0
+        lines.append(f"parameters: {len(um.parameters)}, {len(um.parameter_changes)} changed during the flight")
+        now = dict(um.parameters)
+        for t, name, value in um.parameter_changes[:shown]:
+            lines.append(f"  {(t - t0) * 1e-9:8.2f} s  {name} = {value} (was {now.get(name, '-')})")
+            now[name] = value
+        if len(um.parameter_changes) > shown:
+            lines.append(f"  … {len(um.parameter_changes) - shown} more (palletrone-logs info --json)")
+    act = log.get("actuators")
+    has_wrench = "wrench_cmd" in log or (act is not None and act.has("thrust_1", "servo_1"))
+    if not has_wrench and len(log):
+        stock = " (a stock PX4 log: its setpoints are normalised, not newtons)" if um is not None else ""
+        lines.append(f"no wrench in newtons{stock}: the DOB replay, the estimator comparison and the identification "
+                     f"(mass, inertia, FRF) need wrench_cmd or the rotor thrusts and servo angles (actuators "
+                     f"thrust_* and servo_*); shown: what the log has")
+    return lines
+
+
 def summary_lines(data: ReviewData) -> list[str]:
     log = data.log
     md = log.metadata
@@ -115,6 +142,7 @@ def summary_lines(data: ReviewData) -> list[str]:
     absent = [n for n in STREAMS if n not in log]
     if absent:
         lines.append(f"  not in the log: {', '.join(absent)}")
+    lines += ulog_lines(data)
     lines += mass_lines(data)
     lines += event_lines(data)
     lines += estimator_table(data)

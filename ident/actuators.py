@@ -851,3 +851,133 @@ def _fit_trimmed(y: FloatArray, u: FloatArray, fit: NDArray[np.bool_], seg_id: I
     nuis = None if used.nuisance is None else used.nuisance[keep]
     trimmed = LagData(used.y, used.u, used.idx[keep], used.group[keep], dt, nuis, used.post, used.row)
     return _fit(trimmed, first.theta)
+
+
+# -- the measured actuators between their samples --------------------------------------------------------------------
+
+FILL_RATIO = 1.5
+"""The measured actuators are filled between their samples (:func:`measured_between_samples`) when their median
+interval is at least this many IMU intervals."""
+
+
+def measured_samples(flight: FlightAnalysis) -> tuple[NDArray[np.int64], FloatArray] | None:
+    """The logged actuators' wrench at their own stamps: ``t_ns`` (M,) and (M, 6) N, N·m body FRD about the body
+    origin (the thrusts and servo angles through the forward allocation, :func:`ident.mass.actuator_wrench`'s before
+    its interpolation onto the IMU stamps); ``None`` without them."""
+    log = flight.log
+    if "actuators" not in log or not log["actuators"].has("thrust_1", "servo_1") or len(log["actuators"]) < 2:
+        return None
+    from replay.blocks.allocation import Allocator
+
+    act = log["actuators"]
+    w = Allocator.from_geometry(flight.params.vehicle.rotors).forward(
+        act.columns(*(f"thrust_{i}" for i in range(1, 5))), act.columns(*(f"servo_{i}" for i in range(1, 5))))
+    return np.asarray(act.t_ns, dtype=np.int64), np.asarray(w, dtype=float)
+
+
+def measured_between_samples(flight: FlightAnalysis, measured: FloatArray) -> tuple[FloatArray, str | None]:
+    """The measured actuators' wrench on the IMU stamps, filled between its samples by the identified dynamics when
+    the actuators are logged slower than the IMU (:data:`FILL_RATIO`): ``measured`` (N, 6) N, N·m body FRD, their
+    linear interpolation onto the IMU stamps (:func:`ident.mass.actuator_wrench`). Returns the wrench (N, 6) and
+    what was done (``None``: ``measured`` as given).
+
+    Per identifiable channel, ``M + interp(W - M)``: ``M`` the command through the channel's identified lag and dead
+    time at the IMU rate (:meth:`ActuatorDynamics.apply`), ``W`` the measured samples, the difference (the model's
+    gain and offset errors, slow) interpolated linearly between them; at every measured sample it is the
+    measurement. Why: the measured thrusts follow the 1 kHz command's jitter, which a 200 Hz log aliases and a
+    linear interpolation cannot restore — on exp3-cargo (actuators at 200 Hz) 0.085 / 0.037 / 0.033 N RMS on fx /
+    fy / fz against the 1 kHz actuators, 0.018 / 0.010 / 0.017 N filled; the post-flight estimates' human force
+    error 0.070 / 0.028 / 0.031 N with a 1-4 ms lead on the truth before, 0.010 / 0.008 / 0.009 N with the
+    1 kHz actuators. A channel that is not identifiable keeps the linear interpolation."""
+    got = measured_samples(flight)
+    dt = flight.clock.dt_s
+    if got is None:
+        return measured, None
+    t_m, w_m = got
+    if len(t_m) < 2 or float(np.median(np.diff(t_m))) * 1e-9 < FILL_RATIO * dt:
+        return measured, None
+    dyn = flight_actuator_dynamics(flight)
+    if dyn.source != "actuators" or not dyn.identified:
+        return measured, None
+    from ident.mass import flight_signals
+
+    s = flight_signals(flight)
+    model = dyn.apply(s.applied, dt)
+    x_i = (s.t_ns - s.t_ns[0]).astype(float)
+    x_m = (t_m - s.t_ns[0]).astype(float)
+    out = np.array(measured, dtype=float)
+    filled = []
+    for k, ch in enumerate(CHANNELS):
+        if not dyn.channels[ch].identifiable:
+            continue
+        d = w_m[:, k] - np.interp(x_m, x_i, model[:, k])  # the model's error at the measured samples
+        out[:, k] = model[:, k] + np.interp(x_i, x_m, d)
+        filled.append(ch)
+    if not filled:
+        return measured, None
+    rate = 1e9 / float(np.median(np.diff(t_m)))
+    return out, (f"measured at {rate:.0f} Hz, filled between the samples by the identified lag and dead time of "
+                 f"{', '.join(filled)}")
+
+
+# -- a lag the flight cannot tell, from the channels driven by the same actuators ------------------------------------
+
+SHARED_SHARE = 0.9
+"""A channel is driven by one kind of actuator (the servos or the motors) when at least this share of its command's
+variance goes through it (:func:`servo_share`)."""
+
+
+def servo_share(command: FloatArray, rotors: Any) -> FloatArray:
+    """Per wrench channel (6,), the share of the command's variance that goes through the servos: the allocation's
+    linear variables ``u_i = (F_i sin θ_i, F_i cos θ_i)`` (:mod:`replay.blocks.allocation`, ``W = A u``) of the
+    command ``command`` (N, 6) N, N·m body FRD; near hover ``F_i sin θ_i`` moves with the tilt θ_i (the servo's lag)
+    and ``F_i cos θ_i`` with the thrust F_i (the motor's). ``rotors``: the design geometry (``vehicle.rotors``, which
+    the controller is built with). NaN for a channel whose command does not move."""
+    from replay.blocks.allocation import allocation_matrix
+
+    A = allocation_matrix(rotors)
+    u = np.asarray(command, dtype=float) @ np.linalg.pinv(A).T  # (N, 8): u = pinv(A) W
+    out = np.full(6, np.nan)
+    for c in range(6):
+        servo = u[:, 0::2] @ A[c, 0::2]  # the F sin θ columns
+        motor = u[:, 1::2] @ A[c, 1::2]  # the F cos θ columns
+        vs, vm = float(np.var(servo)), float(np.var(motor))
+        if vs + vm > 0:
+            out[c] = vs / (vs + vm)
+    return out
+
+
+def with_shared_lags(dyn: ActuatorDynamics, command: FloatArray, rotors: Any) -> tuple[ActuatorDynamics, list[str]]:
+    """``dyn`` with each channel that is not identifiable given the lag and dead time of the identifiable channels
+    driven by the same actuators (:func:`servo_share` at least :data:`SHARED_SHARE`, or at most 1 - it, for both;
+    their inverse-variance mean), for the post-flight residual only (the report's ``actuator_dynamics`` keep their
+    ``None``), and one note per channel so given. ``command`` (N, 6) N, N·m body FRD. Why: on exp3-cargo without
+    its actuators the IMU route cannot tell tz's lag (0.95 s contact-free, excitation SNR 0.8), its command then
+    leads the yaw torque that acted by the servos' 50 ms and the post-flight tz led the truth by 53 ms; fx and fy,
+    identified, are 99.9 % servo-driven, as is tz."""
+    share = servo_share(command, rotors)
+    chans = dict(dyn.channels)
+    notes: list[str] = []
+
+    def kind(k: int) -> str | None:
+        if not np.isfinite(share[k]):
+            return None
+        return "servo" if share[k] >= SHARED_SHARE else "motor" if share[k] <= 1.0 - SHARED_SHARE else None
+
+    for k, ch in enumerate(CHANNELS):
+        lag = dyn.channels[ch]
+        if lag.identifiable or kind(k) is None:
+            continue
+        donors = [(j, d) for j, (c, d) in enumerate(dyn.channels.items()) if c != ch and d.identifiable
+                  and kind(j) == kind(k) and d.tau_s is not None and d.dead_time_s is not None]
+        if not donors:
+            continue
+        wts = np.array([1.0 / max(d.tau_std_s or 1e-4, 1e-4) ** 2 for _, d in donors])
+        tau = float(np.average([d.tau_s for _, d in donors], weights=wts))
+        dead = float(np.average([d.dead_time_s for _, d in donors], weights=wts))
+        names = ", ".join(CHANNELS[j] for j, _ in donors)
+        why = (f"not identifiable ({lag.reason}): the lag of {names} used ({tau * 1e3:.1f} ms, dead time "
+               f"{dead * 1e3:.1f} ms), the same {kind(k)}s ({100 * share[k]:.1f} % of its command through the servos)")
+        chans[ch] = ChannelLag(True, tau, dead, None, None, lag.gain, lag.excitation_snr, lag.fit_s, lag.r2, why)
+        notes.append(f"{ch}: {why}")
+    return ActuatorDynamics(dyn.source, chans, dyn.rate_hz, dict(dyn.notes)), notes

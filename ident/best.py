@@ -11,7 +11,10 @@ without its ``actuators`` stream; ``kf-rts`` is better on the ident-excitation o
 torque of 13 (``kf-rts``'s torque tuning picks a wide band), and it costs a third of ``kf-rts`` with its tuning;
 both have no lag. ``dob-id`` is causal: it keeps the DOB's lag (50-65 ms) and is not a candidate. The external wrench
 ``[E_f, E_t]`` is the same estimator's: what the identified dynamics leave unexplained (the cargo is in the mass, not
-in it; a gust or a tether at the CoM is).
+in it; a gust or a tether at the CoM is). The human wrench is its Eq. (8) rows without the event timeline's isolated
+disturbances (a force without the handle's moment that rose from and fell back to no force: a gust, a tether; the
+human force is 0 there and the external wrench keeps it, ``extra['disturbance']`` 1); one across a push stays with
+the person, flagged 0.5 (:func:`ident.estimators.postflight.disturbance_split`).
 
 :func:`best_estimate` is computed once per flight and shared by ``palletrone-ident`` (:func:`human_wrench_stats`,
 the FRF's and the rendered admittance's input), ``compare`` and the review (``estimators/<channel>/best``,

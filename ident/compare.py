@@ -31,6 +31,12 @@ gives, over the flight after ``settle_s`` (0.5 s, the filters' start-up):
   ``_Nm``: the RMSE over the samples it does not flag. ``rmse_N`` / ``_Nm`` are over *every* sample after
   ``settle_s``, flagged ones included, the same samples for every estimator.
 
+``mass_what_if``: how much of the on-board estimate's error the mass mismatch explains
+(:func:`ident.estimators.postflight.mass_what_if`, its ``definition`` in the key): the ``dob`` estimate against the
+same DOB with each mass segment's identified mass, CoM and inertia, nothing else changed — ``rms_N`` / ``_Nm`` their
+RMS difference (no truth needed), with truth ``rmse_onboard_*``, ``rmse_corrected_*`` and ``explained`` = 1 -
+rmse_corrected² / rmse_onboard² per channel; the same per mass segment (``segments``). ``None`` without ``dob``.
+
 ``best``: the best post-flight estimate (:mod:`ident.best`: ``estimator``, ``label``, ``rule``), the one the review
 shows beside the DOB and ``palletrone-ident`` takes its push statistics from. ``warnings`` include what the
 post-flight estimates say about their limits (a segment whose identified mass was uncertain and fell back to the
@@ -93,9 +99,13 @@ from .estimators import (
     EstimatorError,
     EstimatorOutput,
     FlightInputs,
+    is_started,
+    rms_diff,
     run_estimator,
+    take_started,
     warm_up,
 )
+from .estimators.postflight import MassWhatIf, mass_what_if
 from .events import Disturbance, EventTimeline, flight_events
 from .events import dilate as _dilate
 from .score import DisturbanceScore, disturbance_score
@@ -213,6 +223,7 @@ class ComparisonReport:
     cargo: CargoSummary | None = None
     disturbance_score: DisturbanceScore | None = None
     best: dict[str, str] | None = None
+    mass_what_if: MassWhatIf | None = None
 
     @property
     def disturbances(self) -> list[Disturbance]:
@@ -237,7 +248,9 @@ class ComparisonReport:
         out.update({"samples": self.samples, "duration_s": self.duration_s, "wrench_source": self.wrench_source,
                     "contact_source": self.contact_source, "no_contact_s": self.no_contact_s,
                     "cargo": None if self.cargo is None else self.cargo.to_json(),
-                    "best": None if self.best is None else dict(self.best), "warnings": list(self.warnings)})
+                    "best": None if self.best is None else dict(self.best),
+                    "mass_what_if": None if self.mass_what_if is None else self.mass_what_if.to_json(),
+                    "warnings": list(self.warnings)})
         return out
 
 
@@ -272,14 +285,6 @@ def _per_channel(values: FloatArray, channels: Sequence[str]) -> dict[str, float
 def _split(values: FloatArray) -> tuple[dict[str, float | None], dict[str, float | None]]:
     """(4,) fx fy fz tz -> ({fx, fy, fz}, {tz})."""
     return _per_channel(values[:3], FORCES), _per_channel(values[3:], ("tz",))
-
-
-def _rms_diff(a: FloatArray, b: FloatArray, rows: BoolArray) -> FloatArray:
-    """Per column, the RMS of ``a - b`` (N, k) over ``rows`` (N,) (NaN where ``rows`` has none): a column at a time,
-    so no (N, k) temporaries beside the estimators' outputs (the review's memory)."""
-    if not rows.any():
-        return np.full(a.shape[1], np.nan)
-    return np.array([np.sqrt(np.mean((a[rows, j] - b[rows, j]) ** 2)) for j in range(a.shape[1])])
 
 
 def _masked_mean(x: FloatArray, mask: BoolArray, min_n: int) -> FloatArray:
@@ -394,8 +399,12 @@ def _no_contact(truth: FloatArray | None, dob: EstimatorOutput | None, inp: Flig
 def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
                    estimators: Sequence[str] = DEFAULT_ESTIMATORS, *,
                    settle_s: float = SETTLE_S, ignore_quality: bool = False,
-                   quality_checked: bool = False, keep_outputs: bool = True) -> CompareResult:
+                   quality_checked: bool = False, keep_outputs: bool = True,
+                   what_if: bool = True) -> CompareResult:
     """Run ``estimators`` on ``log`` and compare them (see the module docstring for every figure).
+
+    ``what_if=False``: without the :attr:`ComparisonReport.mass_what_if` figure (``null``; the review does not show it:
+    ~0.8 s and ~90 MB less on a 10-minute 1 kHz flight).
 
     ``keep_outputs=False``: of each estimator's output keep only its human wrench (what the figures and the series
     need), its external wrench and extra series freed before the next estimator runs (the review's memory).
@@ -418,7 +427,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     # needing it say so) and its clock, each with a warning
     warnings += flight.warnings
     log, params = flight.log, flight.params
-    inp = FlightInputs(flight)
+    inp = FlightInputs.of(flight)  # shared with an estimator started early (start_estimator)
     t0 = time.perf_counter()
     warm_up()
     compile_s = time.perf_counter() - t0
@@ -426,9 +435,12 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     errors: dict[str, str] = {}
     flags: dict[str, dict[str, BoolArray]] = {}  # per estimator, its own flags (kept when its extras are not)
     said: dict[str, list[str]] = {}  # warning -> the estimators saying it
-    for name in names:
+    # an estimator started early (the review's UKF) is taken last: the others run while it finishes
+    order = sorted(names, key=lambda n: is_started(flight, n))
+    for name in order:
         try:
-            out = run_estimator(name, inp)
+            taken = take_started(flight, name)
+            out = taken if taken is not None else run_estimator(name, inp)
             flags[name] = {k: np.asarray(out.extra[k]) > 0 for k in FLAGS
                            if k in out.extra and len(out.extra[k]) == len(out.t_ns)}
             w = out.notes.get("warnings")
@@ -440,6 +452,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
             del out
         except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:
             errors[name] = str(err) if isinstance(err, PalletroneError) else f"{name} failed: {err}"
+    outputs = {n: outputs[n] for n in names if n in outputs}  # in the order asked for, whatever the order run
     if not outputs:  # nothing ran (e.g. no usable imu): the errors are the report
         failed = ComparisonReport(inp.source, {n: EstimatorFigures(error=errors[n]) for n in names}, compile_s,
                                   settle_s, warnings)
@@ -473,7 +486,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
         h = o.human
         fig = EstimatorFigures(us_per_sample=o.us_per_sample, seconds=o.seconds, notes=o.notes)
         if truth is not None:
-            fig.rmse_N, fig.rmse_Nm = _split(_rms_diff(h, truth, valid))
+            fig.rmse_N, fig.rmse_Nm = _split(rms_diff(h, truth, valid))
             lags = []
             for j in range(4):
                 moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
@@ -491,7 +504,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
             fig.flagged["any"] = float(np.mean(anyf[valid]))
             if truth is not None:
                 keep = valid & ~anyf
-                fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(_rms_diff(h, truth, keep))
+                fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(rms_diff(h, truth, keep))
         if events:
             ref = h - truth if truth is not None else h
             peaks = np.zeros(4)
@@ -507,17 +520,24 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     for name, o in outputs.items():
         if name == ref_name:
             continue
-        agreement.rms_diff[name] = _split(_rms_diff(o.human, outputs[ref_name].human, valid))
+        agreement.rms_diff[name] = _split(rms_diff(o.human, outputs[ref_name].human, valid))
     # the flight's one event timeline (ident.events): the same contacts, cargo events and disturbances as
     # palletrone-ident's and the review's; its disturbances scored against the external wrench's truth, if any
     timeline = flight_events(flight)
+    mass_fig: MassWhatIf | None = None
+    if dob is not None and what_if:  # the on-board DOB with the identified model (ident.estimators.postflight)
+        try:
+            mass_fig = mass_what_if(flight, dob.human, truth, valid)
+        except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:
+            warnings.append(f"no mass what-if: {err}")
     summary = ComparisonReport(
         inp.source, per, compile_s, settle_s, warnings, truth=truth is not None, events=timeline,
         agreement=agreement, samples=len(t), duration_s=float(t_s[-1]), wrench_source=inp.wrench_source,
         contact_source=contact_source, no_contact_s=float(nc.sum() * dt),
         cargo=CargoSummary(cargo_source, float(cargo.sum() * dt), events),
         disturbance_score=disturbance_score(log, t, timeline.disturbances),
-        best={"estimator": BEST_ESTIMATOR, "label": best_label(), "rule": BEST_RULE})
+        best={"estimator": BEST_ESTIMATOR, "label": best_label(), "rule": BEST_RULE},
+        mass_what_if=mass_fig)
 
     del inp  # its signals on the IMU stamps (~0.15 GB on a 10-minute 1 kHz flight) are not needed any more
     cols: dict[str, Any] = {"t_ns": t}
@@ -568,6 +588,21 @@ def format_report(rep: dict[str, Any]) -> str:
     best = rep.get("best")
     if best and best["estimator"] in rep["estimators"]:
         lines.append(f"  best post-flight estimate: {best['estimator']} (the review's and palletrone-ident's)")
+    wi = rep.get("mass_what_if")
+    if wi:
+        line = ("  mass mismatch (the on-board DOB with the identified mass, CoM, inertia): changes it by "
+                + "/".join(_fmt(wi["rms_N"][c]) for c in FORCES) + f" N, {_fmt(wi['rms_Nm']['tz'])} N·m RMS")
+        if wi["explained"] is not None:
+            line += ("; explains " + "/".join(_fmt(None if wi["explained"][c] is None else 100 * wi["explained"][c],
+                                                   ".0f") for c in HUMAN_CHANNELS)
+                     + " % of its squared error (fx/fy/fz/tz)")
+        lines.append(line)
+        for sg in wi["segments"] if len(wi["segments"]) > 1 else []:
+            lines.append(f"    segment {sg['t_start_s']:.1f}-{sg['t_end_s']:.1f} s ({sg['mass_kg']:.2f} kg): "
+                         + "/".join(_fmt(sg["rms_N"][c]) for c in FORCES) + " N" + (
+                             "" if sg["explained"] is None else ", explains " + "/".join(
+                                 _fmt(None if sg["explained"][c] is None else 100 * sg["explained"][c], ".0f")
+                                 for c in HUMAN_CHANNELS) + " %"))
     for d in rep["disturbances"]:
         lines.append(f"  disturbance {d['t_start_s']:.2f}-{d['t_end_s']:.2f} s: {d['peak_force_N']:.1f} N, torque "
                      f"seen {100 * d['torque_seen_fraction']:.0f} % of the handle moment ({d['reason']})")

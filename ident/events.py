@@ -16,7 +16,8 @@ The rules (times in s from the first IMU sample):
   up is a ``load``, a step down an ``unload``;
 * **disturbances** — an external wrench that is not a person at the handle: (a) a force without the moment about
   the CoM that ᴮp_h would give it (Eq. 2: a gust at the CoM, a tether, a weight being set down), on the DOB's
-  ``[E_f, E_t]`` (0.1 s moving average, each mass segment's static level removed, the handle vector taken from the
+  ``[E_f, E_t]`` (0.1 s moving average, each mass segment's static level — the median of its contact-free samples
+  outside the reverted steps of (b) — removed, the handle vector taken from the
   segment's identified CoM, the cargo's inertia removed with the segment's identified mass), where
   the force is ≥ 3 N, |m| ≥ 0.5 N·m and the torque seen along m is below half of it for ≥ 0.3 s
   (:data:`DIST_FORCE_N`, :data:`DIST_MOMENT_NM`);
@@ -45,6 +46,8 @@ DIST_MOMENT_NM, DIST_FORCE_N, DIST_SEEN, DIST_MIN_S, DIST_MERGE_S = 0.5, 3.0, 0.
 the controller works, e.g. against a twist of an off-centre load) whose handle moment, at least 0.5 N·m, is less
 than half seen as torque, for at least 0.3 s (gaps below 0.2 s closed)."""
 CONTACT_MERGE_S, CONTACT_MIN_S = 0.2, 0.2
+REVERT_GUARD_S = 0.3
+"""s: around a reverted mass step (a downdraft), the samples left out of the static levels besides the step's own."""
 MOMENT_REASON = "force without the moment about the CoM a push at the handle p_h would give (Eq. 2)"
 REVERT_REASON = "vertical force without the handle's pitch torque that reverted within {:g} s (not cargo)"
 
@@ -170,7 +173,16 @@ def _timeline(flight: FlightAnalysis) -> EventTimeline:
     for seg in segs:
         com = np.array([*(seg.com_offset_m or [0.0, 0.0]), 0.0], dtype=float)
         vectors.append(base_vec - np.where(np.isfinite(com), com, 0.0))
-    dist = moment_disturbances(wrench, t_s, dt, quiet, bounds, vectors, "dob")
+    # the static levels from the contact-free samples outside the reverted steps (a downdraft at the CoM is not
+    # contact: its samples would otherwise set the level, and the rest of the segment show minus the downdraft as a
+    # disturbance — random flight 3: a 6.5 N downdraft in a 14 s segment, -4.4 N flagged before and after it)
+    level = quiet.copy()
+    guard_n = round(REVERT_GUARD_S / dt)
+    for r in mass.reverted:
+        lo, hi = np.searchsorted(t_s, [r.t_start_s, r.t_end_s])
+        level[max(0, int(lo) - guard_n) : int(hi) + guard_n + 1] = False
+    dist = moment_disturbances(wrench, t_s, dt, level, bounds, vectors, "dob",
+                               moment_force=lag_matched(wrench[:, :3], flight))
     g = flight.params.vehicle.gravity
     for r in mass.reverted:
         step = Disturbance(r.t_start_s, r.t_end_s, r.t_end_s - r.t_start_s, abs(r.delta_kg) * g,
@@ -207,40 +219,115 @@ def q_filtered(f_imu: FloatArray, flight: FlightAnalysis) -> FloatArray:
     return out
 
 
+@dataclass(frozen=True)
+class LagMatched:
+    """The force DOB's estimate ``e_f`` (N, 3) N body FRD as the torque DOB would see the same force's moment: each
+    force axis j through ``Q_r^i / Q_t^j`` for each torque axis i (Fig. 3: E_f = Q_t F, E_t = Q_r (r x F) for a force
+    at the handle, so ``r x (Q_r / Q_t) E_f`` has the torque estimate's own lag). Without it a push released abruptly
+    leaves, for ~0.3 s, a force estimate that has decayed (first order, 15 rad/s) beside a torque estimate that has
+    not (second order, 10 rad/s): a force without its moment, flagged (random flight 8, 12.49-12.79 s).
+
+    Made a column at a time (:meth:`column`), when asked: not an (N, 3, 3) array of the whole flight (~43 MB, twice,
+    for 10 minutes at 1 kHz: the review's peak memory, issue 12)."""
+
+    e_f: FloatArray
+    flight: FlightAnalysis
+
+    def column(self, i: int, j: int) -> FloatArray:
+        """(N,) N: force axis j as torque axis i sees it (``[:, i, j]`` of the whole array)."""
+        from scipy.signal import lfilter
+
+        from replay.blocks.lti import discretize, lowpass_tf
+
+        p = self.flight.params
+        r = (p.dob.rotational.roll, p.dob.rotational.pitch, p.dob.rotational.yaw)[i]
+        t = ((p.dob.translational.horizontal,) * 2 + (p.dob.translational.vertical,))[j]
+        nr, dr = lowpass_tf(r.cutoff, r.order, r.damping)
+        nt, dt_ = lowpass_tf(t.cutoff, t.order, t.damping)
+        num, den = np.polymul(nr, dt_), np.polymul(dr, nt)  # Q_r / Q_t (proper: Q_r's degree >= Q_t's)
+        b, a = discretize([num], den, self.flight.clock.dt_s, p.loop.discretization)
+        x = self.e_f[:, j]
+        out: FloatArray = lfilter(b[0], a, x - x[0]) + x[0]  # started at rest at the first sample
+        return out
+
+
+def lag_matched(e_f: FloatArray, flight: FlightAnalysis) -> LagMatched:
+    """:class:`LagMatched` of the force DOB's estimate ``e_f`` (N, 3) N body FRD on ``flight``."""
+    return LagMatched(e_f, flight)
+
+
 def moment_disturbances(wrench: FloatArray, t_s: FloatArray, dt: float, quiet: BoolArray, bounds: list[int],
-                        handle_vectors: list[FloatArray], source: str) -> list[Disturbance]:
+                        handle_vectors: list[FloatArray], source: str,
+                        moment_force: LagMatched | None = None) -> list[Disturbance]:
     """Stretches of an external wrench inconsistent with a push at the handle (rule (a) of the module docstring).
 
     ``wrench`` (N, 6) ``[E_f, E_t]`` N, N·m body FRD on stamps ``t_s`` (N,) s (step ``dt`` s); ``quiet`` (N,) the
     contact-free samples (each segment's static level is their median); ``bounds``: the segment boundaries (indices,
-    0 … N); ``handle_vectors``: per segment ᴮp_h - ᴮp_c (3,) m, body FRD."""
+    0 … N); ``handle_vectors``: per segment ᴮp_h - ᴮp_c (3,) m, body FRD. ``moment_force``: the force as each torque
+    axis sees it (:func:`lag_matched`, N body FRD): a span flagged on the force of ``wrench`` is kept
+    only when the rule, its handle moment computed from this force instead (averaged and levelled as the wrench
+    is), flags at least :data:`DIST_MIN_S` of it too — its times stay those of the first rule (a gust's onset is not
+    delayed by the torque DOB's lag), and a span only the DOBs' different lags made is dropped; ``None``: no such
+    confirmation (a post-flight wrench, with no filter lag to match)."""
     n = len(t_s)
     k = max(1, round(0.1 / dt))
     d = uniform_filter1d(wrench, k, axis=0, mode="nearest")  # then less each segment's static level, in place
-    m = np.zeros((n, 3))
+    m = np.zeros((n, 3))  # the handle moment of the force (Eq. 2)
+    segments = []  # (segment, a, b, its contact-free samples)
     for i, (a, b) in enumerate(itertools.pairwise(bounds)):
-        if b <= a:
-            continue
-        q = np.flatnonzero(quiet[a:b]) + a
+        if b > a:
+            segments.append((i, a, b, np.flatnonzero(quiet[a:b]) + a))
+    for i, a, b, q in segments:
         d[a:b] -= np.median(d[q] if len(q) >= k else d[a:b], axis=0)
         if handle_vectors:  # Eq. (2): the moment a force at the handle has about the CoM
             m[a:b] = np.cross(handle_vectors[min(i, len(handle_vectors) - 1)], d[a:b, :3])
+    mm = None  # the handle moment (pitch, yaw) of the lag-matched force
+    if moment_force is not None:
+        mm = np.zeros((n, 3))
+        for ax in (1, 2):  # (r x F)_i = sum_j [r]x_ij F_j, F_j as torque axis i sees it ([r]x_ii = 0)
+            for j in (c for c in range(3) if c != ax):
+                fm = uniform_filter1d(moment_force.column(ax, j), k, mode="nearest")  # averaged and levelled as d
+                for i, a, b, q in segments:
+                    fm[a:b] -= np.median(fm[q] if len(q) >= k else fm[a:b])
+                    if handle_vectors:
+                        r = handle_vectors[min(i, len(handle_vectors) - 1)]
+                        skew = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+                        mm[a:b, ax] += skew[ax, j] * fm[a:b]
+                del fm
     f, tq = d[:, :3], d[:, 3:]
-    m_yz, t_yz = m[:, 1:], tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
-    mag = np.linalg.norm(m_yz, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        seen = np.einsum("ij,ij->i", t_yz, m_yz) / mag**2  # fraction of the handle moment the torque shows
-    flag = ((mag >= DIST_MOMENT_NM) & (np.linalg.norm(f, axis=1) >= DIST_FORCE_N) & (seen < DIST_SEEN)
-            & (t_s >= SETTLE_S))
-    gap = round(DIST_MERGE_S / dt)
-    flag = ~dilate(~dilate(flag, gap // 2), gap // 2)  # close short gaps
+    t_yz = tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
+    flag, mag, seen = _unseen(f, t_yz, m[:, 1:], t_s, dt)
+    confirm = None if mm is None else _unseen(f, t_yz, mm[:, 1:], t_s, dt)[0]
     spans = []
     for a, b in runs(flag):
         if (b - a) * dt < DIST_MIN_S:
             continue
+        if confirm is not None and not _confirmed(confirm, a, b, dt):
+            continue  # only the filters' different lags made it (a push's rise or release)
         peak = int(a + np.argmax(np.linalg.norm(f[a:b], axis=1)))
         fp = f[peak]
         spans.append(Disturbance(float(t_s[a]), float(t_s[b - 1]), float((b - a) * dt), float(np.linalg.norm(fp)),
                                  (float(fp[0]), float(fp[1]), float(fp[2])), float(np.median(mag[a:b])),
                                  float(np.median(seen[a:b])), source, MOMENT_REASON))
     return spans
+
+
+def _unseen(f: FloatArray, t_yz: FloatArray, m_yz: FloatArray, t_s: FloatArray,
+            dt: float) -> tuple[BoolArray, FloatArray, FloatArray]:
+    """Rule (a) per sample, on the stamps ``t_s`` (N,) s of step ``dt`` s: the force ``f`` (N, 3) N body FRD whose
+    handle moment ``m_yz`` (N, 2) N·m (pitch, yaw; body FRD)
+    the torque ``t_yz`` (N, 2) N·m shows less than :data:`DIST_SEEN` of (short gaps closed); with the moment's
+    magnitude and the fraction seen, (N,) each."""
+    mag = np.linalg.norm(m_yz, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        seen = np.einsum("ij,ij->i", t_yz, m_yz) / mag**2  # fraction of the handle moment the torque shows
+    flag = ((mag >= DIST_MOMENT_NM) & (np.linalg.norm(f, axis=1) >= DIST_FORCE_N) & (seen < DIST_SEEN)
+            & (t_s >= SETTLE_S))
+    gap = round(DIST_MERGE_S / dt)
+    return ~dilate(~dilate(flag, gap // 2), gap // 2), mag, seen  # close short gaps
+
+
+def _confirmed(confirm: BoolArray, a: int, b: int, dt: float) -> bool:
+    """Whether the samples ``a … b - 1`` hold a run of ``confirm`` (N,) bool of at least :data:`DIST_MIN_S` (samples
+    ``dt`` s apart)."""
+    return any((d1 - c0) * dt >= DIST_MIN_S for c0, d1 in runs(confirm[a:b]))

@@ -12,6 +12,10 @@ so also by ``palletrone-ident batch``, ``palletrone-replay regress`` and the rev
   the failed check, unless the caller asks to ignore it (``--ignore-quality``): then the analysis runs and every
   failed check is a warning of its report.
 
+The warnings include, whatever the quality gate says, why the replay cannot reproduce the vehicle's own
+``onboard_estimate`` on this log (:func:`replay.estimate.onboard_limits`: the IMU logged at a divisor of the loop
+rate, a logger stall).
+
 After (:func:`withhold_implausible`, on the identification's report): a figure no vehicle of this kind can have is
 replaced by ``None`` (JSON ``null``, ``-`` in text) with a warning saying why, never reported as a number:
 
@@ -37,6 +41,7 @@ import numpy as np
 from palletrone_logs import FlightLog, Stream
 from palletrone_logs.errors import LogError
 from palletrone_logs.quality import gate
+from replay.estimate import onboard_limits
 from replay.flight import drop_degenerate as drop_degenerate  # re-exported: the flight's one cleaning uses it
 from replay.flight import time_base_problem as _time_base_problem
 from replay.params import Params
@@ -80,9 +85,10 @@ def check_inputs(log: FlightLog, params: Params, purpose: str, *, ignore_quality
     """The time base, then the quality gate (see the module docstring); returns the warnings for the report (the
     failed checks when ``ignore_quality``). ``quality_checked``: the caller has gated the log already (the review)."""
     check_time_base(log, purpose)
+    limits = onboard_limits(log)  # what no replay of this log can reproduce (the on-board estimate)
     if quality_checked:
-        return []
-    return gate(log, nominal_mass_kg=params.nominal.mass, ignore=ignore_quality)
+        return limits
+    return [*gate(log, nominal_mass_kg=params.nominal.mass, ignore=ignore_quality), *limits]
 
 
 def _outside(x: Any, nominal: float, bounds: tuple[float, float]) -> bool:

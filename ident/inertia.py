@@ -16,9 +16,9 @@ of the gyro (:func:`ident.mass.angular_acceleration`); the gyroscopic term uses 
 is the tensor's diagonal, ``J_products`` its (J_xy, J_xz, J_yz).
 
 An axis is *identifiable* only when its angular acceleration stands clearly above the derivative's noise
-(``excitation_snr >= 5``), the regressors are not nearly collinear (condition number of the normalised normal
-equations ``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a short segment is not enough, whatever
-its SNR); otherwise its value is reported as ``None``, never as a number.
+(``excitation_snr >= 20``, :data:`SNR_MIN`), the regressors are not nearly collinear (condition number of the
+normalised normal equations ``<= 1e3``) and at least :data:`MIN_FIT_S` of samples were fitted (a short segment is
+not enough, whatever its SNR); otherwise its value is reported as ``None``, never as a number.
 
 Measured (truth removed, nominal profile, ident-excitation's excitation; error against the simulated plant's own
 tensor, :mod:`replay.plant`): the sample flight -0.1 / -0.6 / +0.9 % and with its cargo -0.1 / 0.0 / +0.3 % (its
@@ -44,7 +44,12 @@ from .mass import ALPHA_WINDOW_S, FlightSignals, MassResult, Segment, about_com,
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-SNR_MIN = 5.0
+SNR_MIN = 20.0
+"""An axis whose angular acceleration's RMS is below this many times the derivative's noise is not identifiable.
+At 5 (the first choice) 53 of 280 axes reported identifiable on 100 random flights (seeds 0-99, 30 s; issue 16)
+were more than 10 % off the plant's inertia (up to 28 %: little excitation, so small unmodelled torques — a push's
+recovery, a gust's — and the noise in the regressor weigh on the fit); at 20, none of the 65 kept (measured against
+the simulated plant's tensor). The sample flights' identified axes have SNR 33-169."""
 COND_MAX = 1e3
 MIN_FIT_S = 1.0
 """s: an axis fitted on less than this of samples (a short segment, or few contact-free samples) is not

@@ -282,14 +282,18 @@ class MassResult:
 
 
 def _ls(phi: FloatArray, y: FloatArray) -> tuple[float, float]:
-    """m and its standard error for ``y = m phi`` (1-D, finite entries), errors from 0.1 s block means."""
+    """m and its standard error for ``y = m phi`` (``phi``, ``y`` (K,) 1-D, finite entries; the force balance's
+    m/s² and N, any frame), errors from the means of blocks of ~100 entries (0.1 s of a 1 kHz vertical channel) —
+    at least three blocks: fewer than 300 entries (under 1 s of a 100 Hz IMU's force balance) are cut into three, so
+    that a short segment of a low-rate log still has a standard error and is kept as a segment (a NaN one was merged
+    into its neighbour, and the cargo event between them lost: random flights 7 and 8)."""
     ok = np.isfinite(phi) & np.isfinite(y)
     phi, y = phi[ok], y[ok]
     if len(phi) < 10 or float(phi @ phi) == 0.0:
         return float("nan"), float("nan")
     m = float(phi @ y / (phi @ phi))
     r = y - m * phi
-    block = max(1, len(r) // max(1, len(r) // 100))
+    block = max(1, min(len(r) // max(1, len(r) // 100), len(r) // 3))
     nb = len(r) // block
     if nb < 3:
         return m, float("nan")
@@ -411,7 +415,7 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
     edges = sorted(set(edges))
     # a step that comes back within REVERT_S is not cargo but a vertical force the handle's torque does not explain
     # (a downdraft at the CoM): its segment is merged into its neighbours and kept as a disturbance
-    edges, reverted = _reverting_steps(edges, smooth, per_bin, s.t_s, min_cargo_kg)
+    edges, reverted = _reverting_steps(edges, smooth, per_bin, s.t_s, min_cargo_kg, m_k)
     guard = round(0.3 / s.dt)
     excluded = np.zeros(n, dtype=bool)  # the reverted steps' samples (and a guard) are no segment's mass
     for r in reverted:
@@ -476,11 +480,43 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
     return MassResult(segments, arm, arm_src, rls, mb, tb, warnings, arm_dob, reverted)
 
 
+SHARP_S = 0.05
+"""s: the window either side of a mass step in which a cargo event's step is complete (:func:`_sharp`)."""
+CARGO_STAY_S = 2.0
+"""s: the shortest stay on board a reverting step with sharp edges is taken as cargo for (:func:`_reverting_steps`)."""
+SHARP_FRACTION = 0.7
+"""The part of a step the per-sample mass must make within :data:`SHARP_S` either side of it to be sharp."""
+
+
+def _sharp(m_k: FloatArray, e: int, t_s: FloatArray, delta: float) -> bool:
+    """Whether the per-sample mass ``m_k`` (N,) kg, on the stamps ``t_s`` (N,) s, steps by ``delta`` kg at sample
+    ``e`` at once: the medians of
+    the :data:`SHARP_S` either side of it (10 ms from it) differ by at least :data:`SHARP_FRACTION` of ``delta``.
+    Cargo is placed at one instant and the specific force drops the moment it is (Eq. 1: ``m f = F_p``, ``F_p``
+    not yet changed), so its step is complete within a sample; a force at the CoM (a downdraft) builds up over its
+    rise, and the per-sample mass follows it (``m_k = m + D / f_z``)."""
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1.0
+    w, g = max(3, round(SHARP_S / dt)), max(1, round(0.01 / dt))
+    before, after = m_k[max(0, e - g - w) : max(0, e - g)], m_k[e + g : e + g + w]
+    before, after = before[np.isfinite(before)], after[np.isfinite(after)]
+    if len(before) < 3 or len(after) < 3 or not np.isfinite(delta) or delta == 0:
+        return False
+    return bool((float(np.median(after)) - float(np.median(before))) / delta >= SHARP_FRACTION)
+
+
 def _reverting_steps(edges: list[int], smooth: FloatArray, per_bin: int, t_s: FloatArray,
-                     min_step: float) -> tuple[list[int], list[RevertedStep]]:
-    """``edges`` (sample indices, 0 … N) without the segments shorter than :data:`REVERT_S` whose neighbours agree
-    (a step of at least ``min_step`` kg that came back), and those steps. Levels: the median of ``smooth`` (the
-    1 s running median of the 50 ms per-sample-mass bins, ``per_bin`` samples each) over each segment."""
+                     min_step: float, m_k: FloatArray | None = None) -> tuple[list[int], list[RevertedStep]]:
+    """``edges`` (sample indices, 0 … N) without the segments — or runs of consecutive segments, all off the same
+    way — shorter than :data:`REVERT_S` whose neighbours agree (a step of at least ``min_step`` kg that came back;
+    a run: random flight 125, a 9.8 N downdraft whose level moved once), and those steps. Levels: the median of
+    ``smooth`` (the 1 s running median of the 50 ms per-sample-mass bins, ``per_bin`` samples each) over each
+    segment.
+
+    With the per-sample mass ``m_k`` (N,) kg: a step that came back after at least :data:`CARGO_STAY_S` but whose
+    two edges are both sharp (:func:`_sharp`) is cargo on board for less than :data:`REVERT_S` (loaded, then
+    unloaded: random flights 4, 21, 27, 33, 39 with 4-5 s stays), kept as two cargo events. (A shorter sharp step is
+    an abrupt vertical push the handle's torque does not fully explain: ident-excitation on a plant 30 % heavier,
+    a 0.5 s step.)"""
     edges = list(edges)
     found: list[RevertedStep] = []
 
@@ -492,15 +528,47 @@ def _reverting_steps(edges: list[int], smooth: FloatArray, per_bin: int, t_s: Fl
     while changed and len(edges) > 3:
         changed = False
         lv = [level(a, b) for a, b in itertools.pairwise(edges)]
-        for k in range(1, len(lv) - 1):
-            a, b = edges[k], edges[k + 1]
-            if (t_s[b - 1] - t_s[a] < REVERT_S and abs(lv[k - 1] - lv[k + 1]) < min_step
-                    and abs(lv[k] - 0.5 * (lv[k - 1] + lv[k + 1])) >= min_step):
-                found.append(RevertedStep(float(t_s[a]), float(t_s[b - 1]), lv[k] - 0.5 * (lv[k - 1] + lv[k + 1])))
-                del edges[k : k + 2]
-                changed = True
-                break
+        # a run of segments k … k2 (one, or more when the step has a change point inside it: a downdraft's level
+        # moving) that came back: every one of them off the level its neighbours agree on, the same way
+        run = next(((k, k2) for k in range(1, len(lv) - 1) for k2 in _runs_from(k, edges, lv, t_s)
+                    if _reverts(k, k2, edges, lv, t_s, min_step, m_k)), None)
+        if run is not None:
+            k, k2 = run
+            a, b = edges[k], edges[k2 + 1]
+            found.append(RevertedStep(float(t_s[a]), float(t_s[b - 1]),
+                                      level(a, b) - 0.5 * (lv[k - 1] + lv[k2 + 1])))
+            del edges[k : k2 + 2]
+            changed = True
     return edges, sorted(found, key=lambda r: r.t_start_s)
+
+
+def _runs_from(k: int, edges: list[int], lv: list[float], t_s: FloatArray) -> list[int]:
+    """The last segments ``k2`` of the runs ``k … k2`` shorter than :data:`REVERT_S` with a segment after them
+    (``edges``: sample indices; ``lv``: the segments' levels, kg; ``t_s`` (N,) s the stamps)."""
+    out = []
+    for k2 in range(k, len(lv) - 1):
+        if t_s[edges[k2 + 1] - 1] - t_s[edges[k]] >= REVERT_S:
+            break  # longer runs from k are longer still
+        out.append(k2)
+    return out
+
+
+def _reverts(k: int, k2: int, edges: list[int], lv: list[float], t_s: FloatArray, min_step: float,
+             m_k: FloatArray | None) -> bool:
+    """Whether the run of segments ``k … k2`` (levels ``lv``, kg; ``edges`` sample indices on the stamps ``t_s``
+    (N,) s; ``m_k`` (N,) kg the per-sample mass) is a step that came back (:func:`_reverting_steps`):
+    the levels either side agree, every level of the run is off them by ``min_step`` or more, the same way, and it
+    is not cargo on board for a short stay (sharp edges, at least :data:`CARGO_STAY_S`)."""
+    a, b = edges[k], edges[k2 + 1]
+    outer = 0.5 * (lv[k - 1] + lv[k2 + 1])
+    off = [lv[j] - outer for j in range(k, k2 + 1)]
+    if abs(lv[k - 1] - lv[k2 + 1]) >= min_step or min(abs(x) for x in off) < min_step:
+        return False
+    if not (all(x > 0 for x in off) or all(x < 0 for x in off)):
+        return False
+    brief_cargo = (m_k is not None and t_s[b - 1] - t_s[a] >= CARGO_STAY_S
+                   and _sharp(m_k, a, t_s, lv[k] - lv[k - 1]) and _sharp(m_k, b, t_s, lv[k2 + 1] - lv[k2]))
+    return not brief_cargo
 
 
 def _split_in(y: FloatArray, lo: int, hi: int) -> int:

@@ -34,7 +34,7 @@ from .best import HumanWrench, best_estimate, human_wrench_stats
 from .events import EventTimeline, flight_events
 from .frf import FrfResult, identify_frf
 from .gate import check_inputs, withhold_implausible
-from .inertia import MIN_FIT_S, InertiaResult, flight_inertia
+from .inertia import MIN_FIT_S, SNR_MIN, InertiaResult, flight_inertia
 from .mass import FlightSignals, MassResult, flight_mass, flight_signals
 
 
@@ -111,7 +111,7 @@ def identify_flight(flight: FlightLog | FlightAnalysis, params: Params | None = 
             if not ok:
                 short = f", fitted on {r.fit_s:.2f} s (needs >= {MIN_FIT_S:g} s)" if r.fit_s < MIN_FIT_S else ""
                 warnings.append(f"inertia J_{axis}{axis} (segment {i}) not identifiable: excitation SNR "
-                                f"{r.excitation_snr['xyz'.index(axis)]:.1f} (needs >= 5), condition number "
+                                f"{r.excitation_snr['xyz'.index(axis)]:.1f} (needs >= {SNR_MIN:g}), condition number "
                                 f"{r.condition_number:.0f}{short}")
     frf = identify_frf(fa, None, mass.segments[0].mass_kg)
     if not frf.fidelity.points:

@@ -4,7 +4,7 @@ Commands::
 
     palletrone-logs info LOG [--topics F] [--json]
     palletrone-logs validate LOG [--topics F] [--json] [--strict]
-    palletrone-logs convert LOG -o OUT.{mcap,db3,bag,csv,parquet} [--topics F]
+    palletrone-logs convert LOG -o OUT.{mcap,db3,bag,ulg,csv,parquet} [--topics F]
     palletrone-logs export LOG --stream NAME -o OUT.{parquet,csv} [--topics F]
 
 Without LOG, ``info`` and ``validate`` use the bundled default flight.
@@ -24,6 +24,7 @@ from .outputs import check_output
 from .quality import QualityReport, quality_report
 from .readers import load
 from .samples import default_flight
+from .ulog import ulog_metadata
 
 PROG = "palletrone-logs"
 
@@ -44,9 +45,16 @@ def info_dict(log: FlightLog) -> dict[str, Any]:
             "topic": s.provenance.topic,
             "time_source": s.provenance.time_source,
         }
-    return {"file": log.metadata.source_file, "format": log.metadata.format, "profile": log.metadata.profile,
-            "message_count": log.message_count, "streams": streams, "notes": list(log.metadata.notes),
-            "attributes": dict(log.metadata.attributes)}
+    out = {"file": log.metadata.source_file, "format": log.metadata.format, "profile": log.metadata.profile,
+           "message_count": log.message_count, "streams": streams, "notes": list(log.metadata.notes),
+           "attributes": dict(log.metadata.attributes)}
+    um = ulog_metadata(log.metadata)
+    if um is not None:  # a PX4 log: its vehicle, software, parameters and dropouts, decoded
+        out["ulog"] = {"vehicle": um.vehicle, "info": um.info, "start_utc": um.start_utc,
+                       "parameters": um.parameters,
+                       "parameter_changes": [{"t_ns": t, "name": n, "value": v} for t, n, v in um.parameter_changes],
+                       "dropouts": [{"t_ns": t, "duration_s": d} for t, d in um.dropouts]}
+    return out
 
 
 def format_info(log: FlightLog) -> str:
@@ -66,7 +74,20 @@ def format_info(log: FlightLog) -> str:
             lines.append(f"  {name:<20}{s['count']:>9}{rate:>10}{st:>10.2f}{en:>10.2f}  {' '.join(s['channels'])}")
     for note in d["notes"]:
         lines.append(f"  note: {note}")
+    um = ulog_metadata(log.metadata)
+    if um is not None:
+        lines.append(f"  vehicle: {um.vehicle}")
+        if um.start_utc:
+            off = um.info.get("time_ref_utc")
+            lines.append(f"  start: {um.start_utc}" + (f" (local time UTC{off / 3600:+g} h)" if off else ""))
+        lines.append(f"  parameters: {len(um.parameters)}, {len(um.parameter_changes)} changed during the flight"
+                     + (f" ({', '.join(dict.fromkeys(n for _t, n, _v in um.parameter_changes))})"
+                        if um.parameter_changes else ""))
+        if um.dropouts:
+            lines.append(f"  logger dropouts: {len(um.dropouts)}, {sum(d for _t, d in um.dropouts):.3f} s lost")
     for key, value in d["attributes"].items():
+        if um is not None and key.startswith("ulog."):
+            continue  # shown above; all of it in --json
         lines.append(f"  attribute {key}: {value if len(value) <= 60 else f'{len(value)} characters (--json)'}")
     return "\n".join(lines)
 
@@ -117,7 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true", help="exit 1 when the report has warnings")
     p = sub.add_parser("convert", help="write the log in another format (by the output suffix)")
     _log_arg(p, optional=False)
-    p.add_argument("-o", "--output", required=True, help="OUT.mcap, OUT.db3, OUT.bag, OUT.csv or OUT.parquet")
+    p.add_argument("-o", "--output", required=True, help="OUT.mcap, OUT.db3, OUT.bag, OUT.ulg, OUT.csv or OUT.parquet")
     p = sub.add_parser("export", help="one stream as a table (t_ns and its channels)")
     _log_arg(p, optional=False)
     p.add_argument("--stream", required=True, help="stream name, e.g. imu")

@@ -62,11 +62,19 @@ def add_ignore_quality(parser: argparse.ArgumentParser) -> None:
 
 def run(prog: str, parser: argparse.ArgumentParser, handler: Callable[[argparse.Namespace], int],
         argv: Sequence[str] | None = None) -> int:
-    """Parse ``argv``, call ``handler(args)``, and turn our errors into one line on stderr and an exit status."""
+    """Parse ``argv``, call ``handler(args)``, and turn our errors into one line on stderr and an exit status.
+
+    The handler runs with one BLAS thread (``threadpoolctl``): the commands parallelise by themselves (the review's
+    comparison beside its logging, batch's processes), and OpenBLAS's own threads, which spin while they wait for
+    work, took ~7 % of a 10-minute review's CPU on a 2-core machine (issue 13) for products of (N, 6) arrays that
+    one thread does as fast."""
+    from threadpoolctl import threadpool_limits
+
     args = parser.parse_args(argv)
     debug = bool(getattr(args, "debug", False))
     try:
-        return handler(args)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return handler(args)
     except PalletroneError as err:
         if debug:
             traceback.print_exc()

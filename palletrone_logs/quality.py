@@ -8,6 +8,7 @@ Definitions (per stream, on the stamps in file order):
 * ``clock_jumps``: differences of more than 1 s forward or any backward step of more than 10 × the median — the
   signature of a clock reset or a stamp source change rather than lost samples.
 * ``nan`` / ``inf``: counts over all channels.
+* logger dropouts: a warning when the log says its logger lost data (PX4 ULog dropout messages).
 * ``absent``: the canonical streams the log does not have (a note, not a warning: a partial log is valid, and the
   commands that need a stream refuse with an error naming it).
 * Sanity: ``imu`` while still (gyro norm < 0.05 rad/s) must show a specific force magnitude ≈ g (within 15 %) and
@@ -504,6 +505,21 @@ def gate(log: FlightLog, *, nominal_mass_kg: float | None = None, ignore: bool =
     return [f"quality check {c.name} failed, figures may be wrong: {c}" for c in failed]
 
 
+def logger_dropouts(log: FlightLog) -> list[str]:
+    """A warning when the logger itself says it lost data (a PX4 ULog's dropout messages,
+    :func:`palletrone_logs.ulog.ulog_metadata`), ``[]`` otherwise."""
+    from .ulog import ulog_metadata
+
+    um = ulog_metadata(log.metadata)
+    if um is None or not um.dropouts:
+        return []
+    t0 = log.t_start_ns or 0
+    total = sum(d for _t, d in um.dropouts)
+    worst = max(um.dropouts, key=lambda x: x[1])
+    return [f"the logger dropped data {len(um.dropouts)} times, {total:.3f} s in all (longest {worst[1]:.3f} s at "
+            f"{(worst[0] - t0) * 1e-9:.2f} s)"]
+
+
 def quality_report(log: FlightLog, nominal_mass_kg: float | None = None) -> QualityReport:
     """The quality report of ``log`` (module docstring); ``nominal_mass_kg`` for the hover-thrust check."""
     streams = {name: stream_quality(s) for name, s in log.items()}
@@ -516,6 +532,7 @@ def quality_report(log: FlightLog, nominal_mass_kg: float | None = None) -> Qual
     warnings: list[str] = []
     if log.message_count == 0:
         warnings.append("no messages")
+    warnings.extend(logger_dropouts(log))
     absent = [name for name in STREAMS if name not in log]
     return QualityReport(log.metadata.source_file, log.metadata.format, log.metadata.profile, streams, warnings,
                          list(log.metadata.notes), absent, [asdict(c) for c in failed])

@@ -11,6 +11,7 @@ format             recognised by                                          reader
 ``rosbag1``        magic ``#ROSBAG V2.0``                                 :class:`RosbagReader`
 ``rosbag2``        a directory with ``metadata.yaml`` (mcap or sqlite3)   :class:`Rosbag2DirReader`
 ``sqlite3``        magic ``SQLite format 3`` (a rosbag2 ``.db3``)         :class:`RosbagReader`
+``ulog``           magic ``ULog\x01\x12\x35`` (PX4; read by pyulog)           :class:`UlogReader`
 ``parquet``        magic ``PAR1``                                         :class:`TableReader`
 ``csv``            text with a header line, suffix ``.csv``/``.txt``     :class:`TableReader`
 =================  =====================================================  ==========================
@@ -23,9 +24,12 @@ import sqlite3
 import stat
 import struct
 import zlib
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
+
+import numpy as np
 
 from .errors import CorruptLogError, LogError, MappingError, SchemaError, UnknownFormatError
 from .mapping import (
@@ -47,9 +51,10 @@ MAGICS: dict[bytes, str] = {
     b"#ROSBAG V2.0\n": "rosbag1",
     b"SQLite format 3\x00": "sqlite3",
     b"PAR1": "parquet",
+    b"ULog\x01\x12\x35": "ulog",
 }
 SUFFIX_FORMAT = {".mcap": "mcap", ".bag": "rosbag1", ".db3": "sqlite3", ".parquet": "parquet", ".csv": "csv",
-                 ".txt": "csv"}
+                 ".txt": "csv", ".ulg": "ulog"}
 
 
 class LogReader(Protocol):
@@ -109,7 +114,7 @@ def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
     streams: list[Stream] = []
     for i, (sm, msgtype, paths, leaves) in enumerate(plans):
         try:
-            streams.append(build_stream(sm, msgtype, data[sm.topic], paths, leaves))
+            streams.append(share_stamps(build_stream(sm, msgtype, data[sm.topic], paths, leaves), streams))
         except MappingError as err:
             raise MappingError(path, err.problem) from err
         if last[sm.topic] == i:
@@ -123,6 +128,17 @@ def load_from_source(src: RawSource, topic_map: TopicMap | None, fmt: str,
         notes = ["no messages"]
     meta = LogMetadata(str(path), fmt, tmap.profile, tuple(notes), attributes)
     return FlightLog(streams, meta)
+
+
+def share_stamps(stream: Stream, earlier: Sequence[Stream]) -> Stream:
+    """``stream``, its ``t_ns`` replaced by an ``earlier`` stream's equal stamps when there is one: streams logged
+    on one clock (the IMU, the wrench command and the estimates of one control loop) share one read-only array, not
+    one copy each (~5 MB per stream and 10 minutes at 1 kHz; the review's peak memory, issue 12)."""
+    t = stream.t_ns
+    for other in earlier:
+        if other.t_ns.shape == t.shape and len(t) and np.array_equal(other.t_ns, t):
+            return replace(stream, t_ns=other.t_ns)
+    return stream
 
 
 def read_attributes(src: RawSource, notes: list[str]) -> tuple[tuple[str, str], ...]:
@@ -219,6 +235,23 @@ class Rosbag2DirReader:
 
 
 @dataclass
+class UlogReader:
+    """PX4 ULog through pyulog (:mod:`palletrone_logs.ulog`)."""
+
+    name: str = "ulog"
+
+    def sniff(self, path: Path, head: bytes) -> bool:
+        from .ulog import ULOG_MAGIC
+
+        return head.startswith(ULOG_MAGIC)
+
+    def load(self, path: Path, topic_map: TopicMap | None, *, force_fallback: bool = False) -> FlightLog:
+        from .ulog import load_ulog
+
+        return load_ulog(path, topic_map)
+
+
+@dataclass
 class TableReader:
     name: str
 
@@ -244,6 +277,7 @@ REGISTRY: dict[str, LogReader] = {
     "mcap": McapReader(),
     "rosbag1": RosbagReader("rosbag1", b"#ROSBAG V2.0\n"),
     "sqlite3": RosbagReader("sqlite3", b"SQLite format 3\x00"),
+    "ulog": UlogReader(),
     "parquet": TableReader("parquet"),
     "csv": TableReader("csv"),
 }
@@ -286,7 +320,7 @@ def load(path: str | Path, topics: str | Path | TopicMap | None = None, *,
 
     Parameters
     ----------
-    path : a ``.mcap``, ``.bag``, ``.db3`` file, a rosbag2 directory, or a ``.csv`` / ``.parquet`` table
+    path : a ``.mcap``, ``.bag``, ``.db3``, ``.ulg`` file, a rosbag2 directory, or a ``.csv`` / ``.parquet`` table
     topics : a topic map (``--topics`` TOML path or a parsed :class:`TopicMap`); ``None`` picks a built-in profile
     force_fallback : decode every message one by one (the reference path; for tests and benchmarks)
     """

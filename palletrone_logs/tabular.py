@@ -5,6 +5,12 @@
 columns of other streams are empty. Parquet files also carry the log metadata and per-stream provenance as JSON in
 the schema metadata key ``palletrone``.
 
+*The lab's MATLAB-style CSV* (what its analysis scripts write, ``rostopic echo -p`` of ``/data_log``): columns
+``time`` (ns since the recording's start), ``layout.data_offset`` and ``data[0]`` … ``data[92]`` (or ``data[63]``;
+``field.data0`` … and ``%time`` are read too). It is recognised without a topic map and read with the lab profiles
+exactly as the ``/data_log`` bags are (:func:`palletrone_logs.mapping.lab_map`: the same columns, frames and the
+logger's own time step for the sample times).
+
 *Foreign tables* need a topic map whose stream entries name columns: ``fields = {accel_x = "ax", …}``, with
 ``time_column`` (default ``t_ns``) and ``time_unit`` (``ns``, ``us``, ``ms`` or ``s``; default ``ns``), and ``frame``.
 """
@@ -119,15 +125,59 @@ def _read_any(path: Path, fmt: str) -> tuple[pd.DataFrame, dict[str, Any]]:
 
 
 def read_table(path: Path, fmt: str, topic_map: TopicMap | None) -> FlightLog:
-    """Read a CSV/Parquet table: the long layout without a map, a foreign table with one."""
+    """Read a CSV/Parquet table: the long layout or the lab's without a map, a foreign table with one."""
     df, meta = _read_any(path, fmt)
     if topic_map is not None:
         return _read_mapped(path, fmt, df, topic_map)
     if "stream" in df.columns and "t_ns" in df.columns:
         return _read_long(path, fmt, df, meta)
+    lab = lab_columns(df)
+    if lab is not None:
+        return _read_lab(path, fmt, df, *lab)
     raise MappingError(path, f"a {fmt} table that is not in the palletrone long layout (columns 'stream', 't_ns', "
-                             f"'<stream>.<channel>') needs --topics with column names; it has columns "
+                             f"'<stream>.<channel>') nor the lab's (time, data[0] … data[92]) needs --topics with "
+                             f"column names; it has columns "
                              f"{list(df.columns)[:12]}")
+
+
+LAB_TIME = ("time", "%time", "field.time")
+
+
+def lab_columns(df: pd.DataFrame) -> tuple[str, list[str]] | None:
+    """The time column and the 64 or 93 data columns (in index order) of a lab MATLAB-style table, else ``None``."""
+    tcol = next((c for c in LAB_TIME if c in df.columns), None)
+    if tcol is None:
+        return None
+    for pattern in ("data[{}]", "field.data{}", "data{}"):
+        cols = [pattern.format(i) for i in range(93)]
+        n = next((k for k in (93, 64) if all(c in df.columns for c in cols[:k])), 0)
+        if n and pattern.format(n) not in df.columns:
+            return tcol, cols[:n]
+    return None
+
+
+def _read_lab(path: Path, fmt: str, df: pd.DataFrame, tcol: str, cols: list[str]) -> FlightLog:
+    """A lab MATLAB-style table through the same lab profile and stream builder as the ``/data_log`` bags."""
+    from .mapping import LAB_TOPIC, LAB_TYPE, build_stream, lab_map, required_paths
+    from .sources import TopicData
+
+    try:
+        t = pd.to_numeric(df[tcol], errors="raise").to_numpy(dtype=np.float64)
+    except (ValueError, TypeError) as err:
+        raise CorruptLogError(path, f"column {tcol!r} is not numeric ({err})") from err
+    if not bool(np.all(np.isfinite(t))):
+        raise CorruptLogError(path, f"column {tcol!r} has empty or non-finite times")
+    matrix = np.stack([_float_col(path, df, c) for c in cols], axis=1) if len(df) else np.zeros((0, len(cols)))
+    data = TopicData(np.round(t).astype(np.int64), {"data": matrix})
+    tmap = lab_map(len(cols))
+    streams: list[Stream] = []
+    for sm in tmap.streams.values():
+        paths = required_paths(sm, LAB_TYPE, {}, None, path)
+        st = build_stream(sm, LAB_TYPE, data, paths, {})
+        streams.append(Stream(st.name, st.t_ns, st.data, st.channels,
+                              Provenance(f"{path.name}:{LAB_TOPIC}", LAB_TYPE, st.provenance.time_source, "NED/FRD")))
+    notes = tuple(tmap.notes) if len(df) else ("no messages",)
+    return FlightLog(streams if len(df) else [], LogMetadata(str(path), fmt, tmap.profile, notes))
 
 
 def _float_col(path: Path, df: pd.DataFrame, col: str) -> np.ndarray[Any, np.dtype[np.float64]]:

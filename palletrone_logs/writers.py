@@ -356,7 +356,8 @@ def _write_all(writer: Any, conns: list[Any], topics: list[tuple[str, str, Any]]
 
 def write(log: FlightLog, out: str | Path, *, compress: bool = False,
           inputs: Iterable[str | Path | None] = ()) -> Path:
-    """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet).
+    """Write ``log`` in the format named by the suffix of ``out`` (.mcap .db3 .bag .csv .parquet .ulg; ULog:
+    :mod:`palletrone_logs.ulog_writer`).
 
     ``compress`` applies to the ROS formats (see :func:`write_ros`). ``inputs``: the files the command read, which
     the output must not be (refused with an :class:`OutputError`, as is an existing directory)."""
@@ -368,6 +369,10 @@ def write(log: FlightLog, out: str | Path, *, compress: bool = False,
         from .tabular import write_table
 
         return write_table(log, target, inputs=inputs)
+    if suffix == ".ulg":
+        from .ulog_writer import write_ulog
+
+        return write_ulog(log, target, inputs=inputs)
     raise OutputError(target, f"unknown output suffix {suffix!r}; use one of "
-                              f"{', '.join([*ROS_SUFFIXES, *TABLE_SUFFIXES])}")
+                              f"{', '.join([*ROS_SUFFIXES, *TABLE_SUFFIXES, '.ulg'])}")
 

@@ -26,14 +26,14 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
-from palletrone_logs import FlightLog
+from palletrone_logs import FlightLog, Stream
 from palletrone_logs.frames import quat_to_yaw
 from replay.blocks.admittance import AdmittanceBlock
 from replay.blocks.allocation import Allocator
 from replay.blocks.dob import RotationalDob, TranslationalDob
 from replay.blocks.wrench import phri_wrench
 from replay.errors import MissingStreamError
-from replay.flight import FlightAnalysis
+from replay.flight import GAP_FACTOR, FlightAnalysis
 from replay.params import Params
 from replay.sim import nominal_applied_wrench
 
@@ -113,6 +113,61 @@ def applied_wrench(log: FlightLog, params: Params, t: NDArray[np.int64]) -> tupl
                              f"know the applied wrench; the log has {list(log)}")
 
 
+ONBOARD_LIMIT = "the replay cannot reproduce the on-board estimate"
+"""The words every warning of :func:`onboard_limits` carries."""
+DIVISOR_RATIO = 1.5
+"""A ``wrench_cmd`` (the controller's own stream, one sample per control step) this many times faster than the
+``imu``, or more, says the IMU was logged at a divisor of the loop rate."""
+
+
+def _median_dt_ns(s: Stream) -> float | None:
+    """The median positive interval (ns) of the stream's stamps, ``None`` with fewer than three samples."""
+    t = np.asarray(s.t_ns, dtype=np.int64)
+    if len(t) < 3:
+        return None
+    d = np.diff(t)
+    d = d[d > 0]
+    return float(np.median(d)) if len(d) else None
+
+
+def onboard_limits(log: FlightLog) -> list[str]:
+    """Why the replay of ``log`` cannot match the vehicle's own ``onboard_estimate`` to rounding (one warning each,
+    :data:`ONBOARD_LIMIT` in every one), from the stamps alone:
+
+    * the ``imu`` logged at a divisor of the controller's rate (``wrench_cmd``, one sample per control step, at
+      least :data:`DIVISOR_RATIO` × as fast): the controller stepped its DOBs (Fig. 3, Eq. 7) on every IMU sample it
+      read, the replay can step them only on the logged ones, at the logged rate — the same filters at a lower rate,
+      not the vehicle's numbers;
+    * a gap in the ``imu`` (a logger stall, :data:`replay.flight.GAP_FACTOR` median intervals or more): the
+      controller kept stepping through it; the replay steps it as one sample, and differs from the on-board
+      estimate from the gap on until its filters forget it (a few time constants of Q).
+
+    A warning, not an error: the replay's DOB is still the paper's at the flight's rate; what no replay can give on
+    such a flight is the vehicle's own on-board numbers (compare the log's ``onboard_estimate`` to it only before the
+    first gap, and only when the IMU is at the loop rate)."""
+    out: list[str] = []
+    if "imu" not in log:
+        return out
+    imu_dt = _median_dt_ns(log["imu"])
+    cmd_dt = _median_dt_ns(log["wrench_cmd"]) if "wrench_cmd" in log else None
+    if imu_dt is not None and cmd_dt is not None and imu_dt >= DIVISOR_RATIO * cmd_dt:
+        r = imu_dt / cmd_dt
+        share = f"1/{round(r)}" if abs(r - round(r)) < 0.05 else f"{1 / r:.3g}"
+        out.append(f"imu logged at {share} of the controller's rate ({1e9 / imu_dt:.4g} Hz, wrench_cmd "
+                   f"at {1e9 / cmd_dt:.4g} Hz): {ONBOARD_LIMIT} (the controller stepped its DOBs on every IMU sample, "
+                   f"the replay steps them on the logged ones, at the logged rate)")
+    if imu_dt is not None:
+        t = np.asarray(log["imu"].t_ns, dtype=np.int64)
+        d = np.diff(t)
+        gaps = np.flatnonzero(d > GAP_FACTOR * imu_dt)
+        if len(gaps):
+            first = (int(t[gaps[0]]) - int(t[0])) * 1e-9
+            out.append(f"imu has {len(gaps)} gap(s) (a logger stall: the first {d[gaps[0]] * 1e-9:.3f} s long, "
+                       f"{first:.3f} s after the start): {ONBOARD_LIMIT} from {first:.3f} s on (the controller kept "
+                       f"stepping through the gap, the replay steps it as one sample)")
+    return out
+
+
 def estimate(log: FlightLog | FlightAnalysis, params: Params | None = None, *,
              compare: bool = True) -> EstimateResult:
     """Recompute the DOB estimates, the Eq. (8) wrench and the admittance reference over ``log``, on the flight's own
@@ -130,7 +185,7 @@ def replay_flight(flight: FlightAnalysis, *, compare: bool = True) -> EstimateRe
     """The replay itself (see :func:`estimate`); :attr:`FlightAnalysis.replay` calls it once per flight."""
     t0 = time.perf_counter()
     log = flight.log
-    warnings = list(flight.warnings)
+    warnings = [*flight.warnings, *onboard_limits(flight.raw)]
     imu = flight.imu
     t = flight.t_ns
     params = flight.params

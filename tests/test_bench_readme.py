@@ -32,7 +32,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 BENCH = ROOT / "benchmarks"
 # every script whose table is in the README; a new one joins this list
-SCRIPTS = ("bench_load", "bench_replay", "bench_ident", "bench_compare", "bench_ukf", "bench_review", "fuzz_readers")
+SCRIPTS = ("bench_load", "bench_replay", "bench_ident", "bench_compare", "bench_ukf", "bench_review", "fuzz_readers",
+           "bench_accuracy")
 
 
 @functools.cache

@@ -34,9 +34,13 @@ UKF and observer loops); the filterpy / Python references are selected with ``en
 
 from __future__ import annotations
 
+import threading
 from collections.abc import Callable
+from concurrent.futures import Future
 
-from .base import HUMAN_CHANNELS, EstimatorError, EstimatorOutput, FlightInputs
+from replay.flight import FlightAnalysis
+
+from .base import HUMAN_CHANNELS, EstimatorError, EstimatorOutput, FlightInputs, rms_diff
 from .dob import dob_estimate
 from .kf import kf_estimate
 from .momentum import momentum_estimate
@@ -45,7 +49,7 @@ from .smoother import kf_rts_estimate
 from .ukf import ukf_estimate
 
 __all__ = ["DEFAULT_ESTIMATORS", "ESTIMATORS", "HUMAN_CHANNELS", "EstimatorError", "EstimatorOutput",
-           "FlightInputs", "run_estimator", "warm_up"]
+           "FlightInputs", "is_started", "rms_diff", "run_estimator", "start_estimator", "take_started", "warm_up"]
 
 Runner = Callable[[FlightInputs, str], EstimatorOutput]
 
@@ -78,3 +82,57 @@ def warm_up() -> None:
 
     momentum.warm_up()
     ukf.warm_up()
+
+
+class _Started:
+    """The estimators started early on one flight (:func:`start_estimator`), by name: their outputs to come."""
+
+    def __init__(self) -> None:
+        self.futures: dict[str, Future[EstimatorOutput]] = {}
+        self.lock = threading.Lock()
+
+
+def _started(flight: FlightAnalysis) -> _Started:
+    return flight.cached("ident.estimators.started", _Started)
+
+
+def start_estimator(flight: FlightAnalysis, name: str) -> None:
+    """Start estimator ``name`` on ``flight`` now, in a thread of its own (worth it for a compiled loop that releases
+    the GIL: the UKF, ~8 s on a 10-minute 1 kHz flight, runs beside the replay and the identification instead of
+    after them). The next :func:`ident.compare.compare_flight` of the flight takes its output (:func:`take_started`,
+    waiting for it, its error raised there) instead of running it again. Started twice, it runs once."""
+    if name not in ESTIMATORS:
+        raise EstimatorError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}")
+    st = _started(flight)
+    with st.lock:
+        if name in st.futures:
+            return
+        fut: Future[EstimatorOutput] = Future()
+        st.futures[name] = fut
+
+    def run() -> None:
+        if not fut.set_running_or_notify_cancel():
+            return
+        try:
+            warm_up()  # its compiled loop loaded before its clock starts (as compare_flight does)
+            fut.set_result(run_estimator(name, FlightInputs.of(flight)))
+        except BaseException as err:  # handed to the one who takes it
+            fut.set_exception(err)
+
+    threading.Thread(target=run, name=f"palletrone-estimator-{name}", daemon=True).start()
+
+
+def is_started(flight: FlightAnalysis, name: str) -> bool:
+    """Whether estimator ``name`` was started on ``flight`` (:func:`start_estimator`) and not yet taken."""
+    st = _started(flight)
+    with st.lock:
+        return name in st.futures
+
+
+def take_started(flight: FlightAnalysis, name: str) -> EstimatorOutput | None:
+    """The output of estimator ``name`` started on ``flight`` (waiting for it; its error raised here), handed over
+    once (the flight keeps no reference to it); ``None`` when it was not started."""
+    st = _started(flight)
+    with st.lock:
+        fut = st.futures.pop(name, None)
+    return None if fut is None else fut.result()

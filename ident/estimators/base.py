@@ -25,6 +25,7 @@ from replay.params import Params
 from replay.rotations import euler_from_matrix, matrix_from_quat
 
 FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
 HUMAN_CHANNELS = ("fx", "fy", "fz", "tz")  # Eq. (8): f_ho,x, f_ho,y, f_ho,z, e_t,z (body FRD)
 
 
@@ -68,6 +69,12 @@ class FlightInputs:
         self.log = self.flight.log
         self.params = self.flight.params  # at the flight's own rate
         self.source = self.flight.source
+
+    @classmethod
+    def of(cls, flight: FlightAnalysis) -> FlightInputs:
+        """The flight's one set of inputs, shared by every estimator run on it (one started early in a thread of its
+        own and the comparison's: the pose held onto the IMU stamps once, not once per thread)."""
+        return flight.cached("ident.estimators.inputs", lambda: cls(flight))
 
     # -- required by every estimator ------------------------------------------------------------------------------
     @cached_property
@@ -270,4 +277,19 @@ def to_body(rotation: FloatArray | Rotations, v_world: FloatArray) -> FloatArray
 def to_world(rotation: FloatArray | Rotations, v_body: FloatArray) -> FloatArray:
     """``R v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) body FRD vectors -> (N, 3) world NED."""
     out: FloatArray = _rotate(rotation, v_body, "nij,nj->ni")
+    return out
+
+
+def rms_diff(a: FloatArray, b: FloatArray, rows: BoolArray) -> FloatArray:
+    """Per column, the RMS of ``a - b`` (N, k) over ``rows`` (N,) (NaN where ``rows`` has none): a column at a time,
+    so no (N, k) temporaries beside the estimators' outputs (the review's memory)."""
+    n = int(np.count_nonzero(rows))
+    if n == 0:
+        return np.full(a.shape[1], np.nan)
+    out = np.empty(a.shape[1])
+    off = ~rows
+    for j in range(a.shape[1]):  # zeros off ``rows`` and a dot product: ~3.5x faster than a boolean gather
+        d = np.subtract(a[:, j], b[:, j])
+        d[off] = 0.0
+        out[j] = np.sqrt(np.dot(d, d) / n)
     return out

@@ -281,8 +281,8 @@ def kf_estimate(inp: FlightInputs, form: str = "residual", tuning: str = "dob", 
     resid0 = inp.mass * inp.f_imu[0] - inp.applied[0, :3]
     d0_t = resid0 if form == "residual" else to_world(inp.rotation[:1], resid0[None, :])[0]
     d0_r = np.zeros(3)
-    F = np.empty((inp.n, 3))
-    T = np.empty((inp.n, 3))
+    W = np.empty((inp.n, 6))  # [E_f, E_t]: the filters write into it (no stacked copy of the whole flight)
+    F, T = W[:, :3], W[:, 3:]
     for est, models, u, z, d0 in ((F, tm, tu, tz, d0_t), (T, rm, ru, rz, d0_r)):
         for i, mdl in enumerate(models):
             x0, P0 = initial_state(mdl, float(z[0, i]), float(d0[i]))
@@ -290,11 +290,12 @@ def kf_estimate(inp: FlightInputs, form: str = "residual", tuning: str = "dob", 
                 est[:, i] = run_steady(mdl, u[:, i], z[:, i], x0)
             else:
                 est[:, i] = run_filterpy(mdl, u[:, i], z[:, i], x0, P0)[:, 1]
-    E_f = F if form == "residual" else to_body(inp.rotation, F)
+    if form != "residual":
+        F[:] = to_body(inp.rotation, F)  # the velocity form's force is world NED
     seconds = time.perf_counter() - t0
-    human = phri_wrench(E_f, T, inp.handle_arm)  # Eq. (8)
+    human = phri_wrench(F, T, inp.handle_arm)  # Eq. (8)
     notes: dict[str, object] = {"form": form, "tuning": tuning, "engine": engine,
              "q_translational": [float(m.Q[1, 1]) for m in tm], "r_translational": [m.r for m in tm],
              "q_rotational": [float(m.Q[1, 1]) for m in rm], "r_rotational": [m.r for m in rm]}
-    return EstimatorOutput(name or f"kf-{form[:3]}-{tuning}", inp.t_ns, np.hstack([E_f, T]), human, seconds,
+    return EstimatorOutput(name or f"kf-{form[:3]}-{tuning}", inp.t_ns, W, human, seconds,
                            notes=notes)

@@ -51,12 +51,15 @@ several runs): the fast path 5-7 ms (0.4-0.6 µs per sample, the DARE included),
 sample): ~1100x; the whole estimator with its tuning 25-77 ms against ~6-8 s with the filterpy engine (100-230x);
 both engines agree to 4e-15 N over the flight. A 10-minute flight (600 000 samples): 0.16-0.24 s with its tuning on
 60 s of tiles (1.2 s on the whole flight), smoothing 0.09 s.
-Human force RMSE against the truth (ident.compare): ident-excitation 0.008 / 0.005 / 0.042 N, tz 0.015 N·m
-(zero-phase 0.012 / 0.010 / 0.055, 0.010); exp1-4dof 0.053 / 0.052 / 0.041, 0.013 (zero-phase 0.047 / 0.047 /
-0.032, 0.007); exp3-cargo 0.074 / 0.034 / 0.037, 0.011 (zero-phase 0.070 / 0.028 / 0.031, 0.002); lag 0 ms on
-every moving channel but exp3-cargo's -1 / -2 / -3 ms (its truth and actuators at 200 Hz). The simulated flight of
-tests/ident/test_smoother.py (pushes in x, y, z and yaw, a 2.93 kg cargo event): 0.032 / 0.029 / 0.035 N, 0.013 N·m,
-lag within 0.5 sample (the raw residual's own).
+Human force RMSE against the truth (ident.compare; the sample flights' 200 Hz actuators filled between their samples
+by the identified lags, :func:`ident.actuators.measured_between_samples`): ident-excitation 0.005 / 0.005 / 0.037 N,
+tz 0.015 N·m (zero-phase 0.009 / 0.009 / 0.052, 0.010); exp1-4dof 0.035 / 0.029 / 0.029, 0.013 (zero-phase 0.025 /
+0.019 / 0.021, 0.007); exp3-cargo 0.027 / 0.021 / 0.021, 0.011 (zero-phase 0.013 / 0.008 / 0.010, 0.002); lag 0 ms
+on every moving channel but exp3-cargo's 0 / -1 / -2 ms (the same on a 1 kHz log of that flight; interpolated
+linearly, its 200 Hz actuators had given -1 / -2 / -3 ms and 0.074 / 0.034 / 0.037 N). Like ``zero-phase``, the
+event timeline's isolated disturbances are not the person's (:func:`ident.estimators.postflight.disturbance_split`).
+The simulated flight of tests/ident/test_smoother.py (pushes in x, y, z and yaw, a 2.93 kg cargo event): 0.032 /
+0.029 / 0.035 N, 0.013 N·m, lag within 0.5 sample (the raw residual's own).
 
 Reads no truth; does not run on the vehicle.
 """
@@ -72,7 +75,7 @@ from scipy import signal
 
 from .base import EstimatorError, EstimatorOutput, FlightInputs
 from .kf import AxisModel, steady_state, white_var
-from .postflight import EDGE_S, residual_of
+from .postflight import EDGE_S, human_without_disturbances, residual_of
 
 FloatArray = NDArray[np.float64]
 ENGINES = ("fast", "filterpy")
@@ -230,7 +233,8 @@ def kf_rts_estimate(inp: FlightInputs, engine: str = "fast", name: str = "kf-rts
         qs.append(q)
         rs.append(r)
         Ks.append(K)
-    human = wrench[:, [0, 1, 2, 5]]  # Eq. (8) rows 1, 2, 4 with E_f = H_f (Eq. 2); f_z from the force channel
+    # Eq. (8) rows 1, 2, 4 with E_f = H_f (Eq. 2); f_z from the force channel; a gust or a tether is not the push
+    human, split = human_without_disturbances(wrench, inp.flight)
     n = len(inp.t_ns)
     k = min(n, edge_samples(Ks), max(1, round(EDGE_S / inp.dt)))
     edge = np.zeros(n)
@@ -240,6 +244,7 @@ def kf_rts_estimate(inp: FlightInputs, engine: str = "fast", name: str = "kf-rts
     fitted = sum(p.stop - p.start for p in parts) * inp.dt
     tuning = ("noise (r: white_var, q: innovation ML, " +
               ("whole flight)" if len(parts) == 1 else f"{len(parts)} tiles, {fitted:.0f} s spread over the flight)"))
-    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds, extra={"edge": edge, **res.flags()},
+    return EstimatorOutput(name, inp.t_ns, wrench, human, seconds,
+                           extra={"edge": edge, **res.flags(), **split.flags()},
                            notes={"engine": engine, "tuning": tuning, "q": qs, "r": rs, "gain": Ks,
-                                  "edge_s": k * inp.dt, **res.notes()})
+                                  "edge_s": k * inp.dt, "disturbances": split.spans, **res.notes()})

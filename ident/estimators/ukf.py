@@ -40,7 +40,7 @@ replaced).
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -525,19 +525,29 @@ WINDOW = 1 << 15
 flight (~80 MB for 10 minutes at 1 kHz); the state and covariance carry over, so the result is the same to the bit."""
 
 
-def run_numba(su: UkfSetup, keep: Sequence[int] | None = None, window: int = WINDOW) -> FloatArray:
-    """The compiled UKF: states (N, n), or only the states ``keep`` (N, len(keep)) in that order; ``window``
-    samples per call of the loop (:data:`WINDOW`)."""
+def windows(su: UkfSetup, keep: Sequence[int] | None = None,
+            window: int | None = None) -> Iterator[tuple[int, FloatArray]]:
+    """The compiled UKF a window at a time: ``(a, X)`` with X the states (or only ``keep``, in that order) of samples
+    ``a`` … ``a + len(X)`` - 1, the state and covariance carried from window to window (the filter over the whole
+    flight, to the bit, whatever ``window``: :data:`WINDOW` samples by default)."""
+    window = window or WINDOW
     Wm, Wc, lam = weights(su.n)
     cols = np.asarray(range(su.n) if keep is None else keep, dtype=np.int64)
     n = len(su.u)
-    out: FloatArray = np.empty((n, len(cols)))
     x, P = np.array(su.x0, dtype=float), np.array(su.P0, dtype=float)  # carried from window to window
     for a in range(0, max(n, 1), window):
         w = su.rows(a, a + window)
-        out[a : a + window] = _ukf_loop(x, P, su.Q, su.R_imu, su.R_full, np.ascontiguousarray(w.u, dtype=float),
-                                        w.z_imu, w.z_pose, np.ascontiguousarray(w.pose_new), su.dt, su.m_bar, su.J,
-                                        su.r_h, su.g, su.augmented, Wm[0], Wc[0], lam, cols, 1 if a == 0 else 0)
+        yield a, _ukf_loop(x, P, su.Q, su.R_imu, su.R_full, np.ascontiguousarray(w.u, dtype=float), w.z_imu,
+                           w.z_pose, np.ascontiguousarray(w.pose_new), su.dt, su.m_bar, su.J, su.r_h, su.g,
+                           su.augmented, Wm[0], Wc[0], lam, cols, 1 if a == 0 else 0)
+
+
+def run_numba(su: UkfSetup, keep: Sequence[int] | None = None, window: int | None = None) -> FloatArray:
+    """The compiled UKF: states (N, n), or only the states ``keep`` (N, len(keep)) in that order; ``window``
+    samples per call of the loop (:data:`WINDOW`, :func:`windows`)."""
+    out: FloatArray = np.empty((len(su.u), su.n if keep is None else len(keep)))
+    for a, X in windows(su, keep, window):
+        out[a : a + len(X)] = X
     return out
 
 
@@ -598,11 +608,48 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
     t0 = time.perf_counter()
     su = setup(inp, augmented)
     keep = OUTPUT_STATES + ((18,) if augmented else ())
-    X = run_numba(su, keep) if engine == "numba" else run_filterpy(su)[:, list(keep)]
+    if engine == "filterpy":
+        X = run_filterpy(su)[:, list(keep)]
+        n_states = su.n
+        del su
+        seconds = time.perf_counter() - t0
+        return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
+    # the compiled loop's states turned into the output a window at a time: no (N, 9) state history of the whole
+    # flight beside the output (~43 MB for 10 minutes at 1 kHz; the review's peak memory, issue 12)
+    N = len(su.u)
+    wrench, human = np.empty((N, 6)), np.empty((N, 4))
+    dm = np.empty(N) if augmented else None
+    for a, X in windows(su, keep):
+        _outputs_into(inp, X, augmented, wrench[a : a + len(X)], human[a : a + len(X)],
+                      None if dm is None else dm[a : a + len(X)])
     n_states = su.n
     del su
     seconds = time.perf_counter() - t0
-    return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
+    return EstimatorOutput(name or ("ukf-dm" if augmented else "ukf"), inp.t_ns, wrench, human, seconds,
+                           {} if dm is None else {"delta_m_kg": dm},
+                           notes={"engine": engine, "augmented": augmented, "states": n_states})
+
+
+def _outputs_into(inp: FlightInputs, X: FloatArray, augmented: bool, wrench: FloatArray, human: FloatArray,
+                  dm: FloatArray | None) -> None:
+    """The estimator's output of the states :data:`OUTPUT_STATES` ``X`` (n, 9; with Δm (n, 10)) of n samples, into
+    ``wrench`` (n, 6) N, N·m body FRD, ``human`` (n, 4) and ``dm`` (n,) kg (as :func:`from_states`)."""
+    from replay.rotations import matrix_from_euler
+
+    F_b = wrench[:, 0:3]
+    for a in range(0, len(X), 8192):  # in pieces: no (n, 3, 3) rotation of the whole window
+        R = matrix_from_euler(X[a : a + 8192, 0:3])
+        F_b[a : a + 8192] = np.einsum("nji,nj->ni", R, X[a : a + 8192, 3:6])  # Rᵀ F_e, body FRD
+    tau = wrench[:, 3:6]
+    tau[:] = X[:, 6:9]
+    if augmented:
+        tau += np.cross(inp.handle_vector, F_b)  # Eq. (2): τ_e + (ᴮp_h - ᴮp_c) × H_f
+        human[:, 0:3] = F_b
+        human[:, 3] = tau[:, 2]
+        if dm is not None:
+            dm[:] = X[:, 9]
+    else:
+        human[:] = phri_wrench(F_b, tau, inp.handle_arm)  # Eq. (8)
 
 
 def from_states(inp: FlightInputs, X: FloatArray, augmented: bool, seconds: float, name: str,

@@ -3,16 +3,18 @@
 Seeds (:func:`build_seeds`) are small real files written by real writers — our own (:mod:`palletrone_logs.writers`),
 rosbags' ROS 1 writer and the ``mcap`` library's writer — for every reader: ROS 2 MCAP (uncompressed, zstd, lz4, and
 one without a chunk index, which takes the record-scan path), ROS 1 MCAP, JSON MCAP, rosbag2 sqlite3, ROS 1 bags
-(uncompressed, bz2 and lz4 chunks), the long CSV and Parquet tables, and the real lab bags (a 93-column one, the empty
-one, and the first messages of the 64-column one). Bombs are valid files whose one compressed chunk inflates to
+(uncompressed, bz2 and lz4 chunks), the long CSV and Parquet tables, a ULog of our writer, the real lab bags (a
+93-column one, the empty one, and the first messages of the 64-column one), the lab's MATLAB-style CSV of one, and a
+real PX4 ULog with appended data (``../shared/data/px4``). Bombs are valid files whose one compressed chunk inflates to
 ``bomb_mib`` MiB of zeros (zstd and lz4 MCAP, bz2 and lz4 ROS 1).
 
 Mutators (:data:`MUTATORS`) take the seed's bytes and a ``random.Random`` and return new bytes and a suffix:
 truncation at a random offset, bit/byte flips, zeroed runs, absurd values written into length/offset/count fields
-that a format-aware walker found (MCAP records, ROS 1 record headers, the sqlite3 header and page headers, the
-Parquet footer), chunk size claims changed (huge, zero, off by one: decompression bombs and lies), spliced blocks,
-a wrong suffix, tiny prefixes (empty files, a bare magic), garbage (random bytes, with or without a magic in front)
-and bad CSV cells. Case ``i`` of a run with seed ``s`` is a pure function of ``(s, i)``.
+that a format-aware walker found (MCAP records, ROS 1 record headers, ULog message sizes, ids and offsets, the
+sqlite3 header and page headers, the Parquet footer), chunk size claims changed (huge, zero, off by one:
+decompression bombs and lies), spliced blocks, a wrong suffix, tiny prefixes (empty files, a bare magic), garbage
+(random bytes, with or without a magic in front) and bad CSV cells. Case ``i`` of a run with seed ``s`` is a pure
+function of ``(s, i)``.
 
 Runner (:func:`run`): the harness process imports every reader module and loads each seed once, then forks one child
 per case (``workers`` at a time), so a child starts warm within milliseconds and anything it does — a hang, a
@@ -54,7 +56,8 @@ MIB = 1 << 20
 
 # to_frame in a case is bounded to 16 M values (128 MiB of float64); its default limit is 8x that
 FRAME_CELLS = 1 << 24
-SUFFIXES = (".mcap", ".bag", ".db3", ".csv", ".parquet", ".txt", ".json", "")
+SUFFIXES = (".mcap", ".bag", ".db3", ".csv", ".parquet", ".txt", ".json", ".ulg", "")
+PX4_LOGS = ROOT.parent / "shared" / "data" / "px4"
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -186,7 +189,24 @@ def _bomb_bag(dst: Path, compression: str, mib: int) -> Path:
 
 SEED_NAMES = ("ros2.mcap", "ros2-zstd.mcap", "ros2-lz4.mcap", "ros2-noindex.mcap", "json.mcap", "ros2.db3",
               "ros1.bag", "ros1-lz4.bag", "ros1-bz2.bag", "ros1.mcap", "long.csv", "long.parquet", "lab-93.bag",
-              "lab-empty.bag", "lab-64.bag", "bomb-zstd.mcap", "bomb-lz4.mcap", "bomb-bz2.bag", "bomb-lz4.bag")
+              "lab-empty.bag", "lab-64.bag", "bomb-zstd.mcap", "bomb-lz4.mcap", "bomb-bz2.bag", "bomb-lz4.bag",
+              "ulog.ulg", "px4-appended.ulg", "lab-matlab.csv")
+
+
+def _lab_csv(bag: Path, dst: Path, limit: int) -> Path:
+    """The lab's MATLAB-style CSV (time, layout.data_offset, data[0] …) of the first ``limit`` rows of a lab bag."""
+    import numpy as np
+    import pandas as pd
+
+    from palletrone_logs.sources_native import Ros1BagSource
+
+    d = Ros1BagSource(bag).read({"/data_log": ["data"]})["/data_log"]
+    m = d.fields["data"][:limit]
+    t = (d.log_time_ns - d.log_time_ns[0])[:limit]
+    cols: dict[str, Any] = {"time": t, "layout.data_offset": np.zeros(len(t), np.int64)}
+    cols.update({f"data[{i}]": m[:, i] for i in range(m.shape[1])})
+    pd.DataFrame(cols).to_csv(dst, index=False)
+    return dst
 
 
 def build_seeds(directory: Path, *, bomb_mib: int = 128, lab: bool = True) -> dict[str, Path]:
@@ -215,7 +235,11 @@ def build_seeds(directory: Path, *, bomb_mib: int = 128, lab: bool = True) -> di
     s["ros1.mcap"] = _ros1_mcap(s["ros1.bag"], d / "ros1.mcap")
     s["long.csv"] = write(log, d / "long.csv")
     s["long.parquet"] = write(log, d / "long.parquet")
+    s["ulog.ulg"] = write(log, d / "ulog.ulg")  # our ULog writer (px4-palletrone layout, every stream)
     if lab:
+        shutil.copyfile(PX4_LOGS / "sample_appended_multiple.ulg", d / "px4-appended.ulg")  # real PX4, appended data
+        s["px4-appended.ulg"] = d / "px4-appended.ulg"
+        s["lab-matlab.csv"] = _lab_csv(LAB_BAGS / "_2023-10-17-16-54-45.bag", d / "lab-matlab.csv", limit=60)
         for name, src in (("lab-93.bag", "_2023-10-17-16-54-45.bag"), ("lab-empty.bag", "_2023-10-09-15-26-22.bag")):
             shutil.copyfile(LAB_BAGS / src, d / name)
             s[name] = d / name
@@ -382,6 +406,29 @@ def parquet_fields(data: bytes) -> list[Field]:
     return [Field(len(data) - 8, 4, "<", "length")] if len(data) >= 12 else []
 
 
+def ulog_fields(data: bytes) -> list[Field]:
+    """ULog: every message's ``uint16`` size, the appended-data offsets of the flag bits, the key lengths of info and
+    parameter messages, and the message ids of subscriptions and data."""
+    out: list[Field] = []
+    pos = 16
+    while pos + 3 <= len(data):
+        size, kind = _u(data, pos, 2), data[pos + 2]
+        out.append(Field(pos, 2, "<", "length"))
+        body = pos + 3
+        if kind == ord("B"):
+            out += [Field(body + 16 + 8 * i, 8, "<", "offset") for i in range(3) if body + 24 + 8 * i <= len(data)]
+        elif kind in (ord("I"), ord("P")) and body < len(data):
+            out.append(Field(body, 1, "<", "length"))
+        elif kind == ord("M") and body + 1 < len(data):
+            out.append(Field(body + 1, 1, "<", "length"))
+        elif kind == ord("A") and body + 3 <= len(data):
+            out.append(Field(body + 1, 2, "<", "count"))
+        elif kind == ord("D") and body + 2 <= len(data):
+            out.append(Field(body, 2, "<", "count"))
+        pos = body + size
+    return out
+
+
 def fields_of(data: bytes) -> list[Field]:
     """The numeric fields of ``data`` by its magic (empty for text and unknown content)."""
     try:
@@ -393,6 +440,8 @@ def fields_of(data: bytes) -> list[Field]:
             return sqlite_fields(data)
         if data.startswith(b"PAR1"):
             return parquet_fields(data)
+        if data.startswith(b"ULog\x01\x12\x35"):
+            return ulog_fields(data)
     except (IndexError, ValueError, struct.error):
         return []
     return []
@@ -619,6 +668,7 @@ def warm_up(seed_paths: Iterable[Path]) -> None:
     import mcap.reader
     import mcap.stream_reader  # noqa: F401
     import pyarrow.parquet  # noqa: F401
+    import pyulog  # noqa: F401
     import rosbags.rosbag1
     import rosbags.rosbag2
     import rosbags.typesys  # noqa: F401

@@ -105,6 +105,24 @@ def test_short_fuzz_run(seeds: dict[str, Path]) -> None:
     assert {o.mutator for o in rep.outcomes} == {"none", *h.MUTATORS}
 
 
+def test_ulog_fuzz_run(seeds: dict[str, Path]) -> None:
+    """ULog (issue 18) on its own: 200 seeded cases over our writer's ULog and a real PX4 one with appended data
+    (truncations, flips, absurd message sizes, ids and appended offsets…), and the lab's MATLAB-style CSV: pyulog
+    reads what it can, and the rest is our error naming the file — 0 crashes, 0 hangs, 0 over the memory bound."""
+    pool = {n: seeds[n].read_bytes() for n in ("ulog.ulg", "px4-appended.ulg", "lab-matlab.csv")}
+    assert h.ulog_fields(pool["ulog.ulg"]) and h.ulog_fields(pool["px4-appended.ulg"])
+    rep = h.run(h.cases(pool, 200, SEED + 18), seeds["ros2.mcap"].parent / "work-ulog", workers=2, timeout_s=30.0,
+                mem_bound=256 * h.MIB)
+    f = rep.figures()
+    print(h.markdown(rep), dict(rep.error_classes()))
+    assert f["cases"] == 200
+    assert (f["crashes"], f["hangs"], f["memory"]) == (0, 0, 0), rep.describe_failures()
+    assert f["ok"] > 20 and f["our_errors"] > 20
+    assert {o.error for o in rep.outcomes if o.status == "error"} <= {"CorruptLogError", "UnknownFormatError",
+                                                                       "MappingError", "SchemaError",
+                                                                       "TruncatedLogError"}
+
+
 def _raises(path: Path) -> str:
     raise TypeError("boom")
 

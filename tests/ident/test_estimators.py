@@ -78,6 +78,24 @@ def test_ukf_windows_are_the_whole_flight(cargo4: FlightInputs, augmented: bool)
     assert np.ptp(whole[:, 12:15], axis=0).max() > 0.1  # the force states moved: the comparison is not of constants
 
 
+@pytest.mark.parametrize("augmented", [False, True])
+def test_ukf_output_made_a_window_at_a_time_is_the_whole_flights(cargo4: FlightInputs, augmented: bool,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    # ukf_estimate turns the loop's states into its output a window at a time (no state history of the whole flight:
+    # the review's memory, issue 12): the same output to the bit as from_states on the whole history
+    monkeypatch.setattr(ukf, "WINDOW", 97)  # many uneven windows on this short flight
+    out = ukf.ukf_estimate(cargo4, augmented)
+    keep = ukf.OUTPUT_STATES + ((18,) if augmented else ())
+    ref = ukf.from_states(cargo4, ukf.run_numba(ukf.setup(cargo4, augmented), keep, window=10**7), augmented, 0.0,
+                          "ukf", "numba", 19 if augmented else 18)
+    assert len(out.t_ns) > 10 * 97
+    assert np.array_equal(out.wrench, ref.wrench) and np.array_equal(out.human, ref.human)
+    assert set(out.extra) == set(ref.extra)
+    for k in ref.extra:
+        assert np.array_equal(out.extra[k], ref.extra[k])
+    assert np.ptp(out.human[:, :2], axis=0).max() > 0.5  # the push moved the estimate: not a check of constants
+
+
 def test_compiled_momentum_matches_python(cargo4: FlightInputs) -> None:
     a = momentum.momentum_estimate(cargo4, "numba")
     b = momentum.momentum_estimate(cargo4, "python")

@@ -46,8 +46,8 @@ def test_zero_phase_beats_the_dob_by_60_percent_with_cargo(reports: dict[str, An
 
 def test_dob_id_takes_the_cargo_out_of_the_push(reports: dict[str, Any]) -> None:
     # the causal DOB on the post-flight residual (identified mass, measured actuators, static offsets removed):
-    # measured on exp3-cargo 0.367 / 0.218 / 0.205 N against the DOB's 0.979 / 0.587 / 0.559 (-62 / -63 / -63 %;
-    # the same Q_t on the exact truth: 0.379 / 0.230 / 0.214, its own lag), on ident-excitation 0.011 / 0.008 / 1.25
+    # measured on exp3-cargo 0.376 / 0.226 / 0.211 N against the DOB's 0.979 / 0.587 / 0.559 (-62 / -61 / -62 %;
+    # the same Q_t on the exact truth: 0.379 / 0.230 / 0.214, its own lag), on ident-excitation 0.008 / 0.008 / 1.26
     # against 1.46 / 0.73 / 4.49
     for name in ("exp3-cargo.mcap", "ident-excitation.mcap"):
         dob, di = _rmse(reports[name], "dob"), _rmse(reports[name], "dob-id")
@@ -59,21 +59,21 @@ def test_dob_id_takes_the_cargo_out_of_the_push(reports: dict[str, Any]) -> None
 @pytest.mark.parametrize("name", ["exp1-4dof.mcap", "wind-gust.mcap"])
 def test_no_worse_without_cargo(reports: dict[str, Any], name: str) -> None:
     dob = _rmse(reports[name], "dob")
-    # dob-id: measured 0.987 / 0.987 / 0.995 N on exp1-4dof (DOB 1.29 / 1.00 / 1.82: f_z from the force channel, not
+    # dob-id: measured 1.000 / 1.006 / 1.008 N on exp1-4dof (DOB 1.29 / 1.00 / 1.82: f_z from the force channel, not
     # Eq. 8's pitch torque, the actuators' wrench not the command); tz the replay's (equal). On wind-gust f_z has no
     # push: the force channel's noise floor, 0.007 against Eq. (8)'s 0.005 N
     di = _rmse(reports[name], "dob-id")
     assert all(di[c] <= dob[c] * 1.01 + 1e-3 for c in ("fx", "fy", "tz")), (di, dob)
     assert di["fz"] <= dob["fz"] + 0.01, (di, dob)
-    # zero-phase: measured 0.047 / 0.047 / 0.032 N (exp1-4dof, DOB 1.29 / 1.00 / 1.82); on wind-gust the gust at the
-    # CoM is read as an input by both (4.45 against 4.69 N on fx), and fz 0.008 against the DOB's 0.005
+    # zero-phase: measured 0.025 / 0.019 / 0.021 N (exp1-4dof, DOB 1.29 / 1.00 / 1.82); on wind-gust the gust at the
+    # CoM goes to the external wrench (ident.events' disturbance: 0.043 N on fx, the DOB 4.69), fz 0.006 against 0.005
     zp = _rmse(reports[name], "zero-phase")
     assert all(zp[c] <= dob[c] + 0.01 for c in (*FORCES, "tz")), (zp, dob)
 
 
 def test_zero_phase_recovers_a_known_push_with_a_cargo_event(reports: dict[str, Any]) -> None:
     """ident-excitation: vertical pushes of 12 N, roll and yaw twists, 2.93 kg loaded at 6 s; the estimate against
-    the truth outside the filter's flagged start-up: measured 0.012 / 0.010 / 0.055 N, 0.010 N·m."""
+    the truth outside the filter's flagged start-up: measured 0.009 / 0.009 / 0.052 N, 0.010 N·m."""
     res = reports["ident-excitation.mcap"]
     df = res.series
     keep = res.outputs["zero-phase"].extra["edge"] == 0
