@@ -322,7 +322,7 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
         from ident.estimators import start_estimator
 
         for name in EARLY_ESTIMATORS:
-            start_estimator(flight, name)
+            start_estimator(flight, name, human_only=True)  # as the comparison keeps it (keep_outputs=False)
     step("estimators")
     if lacks:
         missing.append(f"estimators (DOB replay, comparison): the log lacks {lacks}")

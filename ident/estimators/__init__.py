@@ -37,6 +37,9 @@ from __future__ import annotations
 import threading
 from collections.abc import Callable
 from concurrent.futures import Future
+from dataclasses import replace
+
+import numpy as np
 
 from replay.flight import FlightAnalysis
 
@@ -96,11 +99,21 @@ def _started(flight: FlightAnalysis) -> _Started:
     return flight.cached("ident.estimators.started", _Started)
 
 
-def start_estimator(flight: FlightAnalysis, name: str) -> None:
+HUMAN_ONLY: dict[str, Runner] = {
+    "ukf": lambda inp, engine: ukf_estimate(inp, False, engine or "numba", name="ukf", human_only=True),
+    "ukf-dm": lambda inp, engine: ukf_estimate(inp, True, engine or "numba", name="ukf-dm", human_only=True),
+}
+"""The estimators that can leave their external wrench out as they run (:func:`start_estimator`'s
+``human_only``); the others' is dropped once they are done."""
+
+
+def start_estimator(flight: FlightAnalysis, name: str, *, human_only: bool = False) -> None:
     """Start estimator ``name`` on ``flight`` now, in a thread of its own (worth it for a compiled loop that releases
     the GIL: the UKF, ~8 s on a 10-minute 1 kHz flight, runs beside the replay and the identification instead of
     after them). The next :func:`ident.compare.compare_flight` of the flight takes its output (:func:`take_started`,
-    waiting for it, its error raised there) instead of running it again. Started twice, it runs once."""
+    waiting for it, its error raised there) instead of running it again. Started twice, it runs once.
+    ``human_only``: its output keeps the human wrench only (an empty (0, 6) external wrench, as ``compare_flight``
+    keeps it with ``keep_outputs=False``; the UKF never holds it: :data:`HUMAN_ONLY`)."""
     if name not in ESTIMATORS:
         raise EstimatorError(f"unknown estimator {name!r}; choose from {', '.join(ESTIMATORS)}")
     st = _started(flight)
@@ -115,7 +128,14 @@ def start_estimator(flight: FlightAnalysis, name: str) -> None:
             return
         try:
             warm_up()  # its compiled loop loaded before its clock starts (as compare_flight does)
-            fut.set_result(run_estimator(name, FlightInputs.of(flight)))
+            inp = FlightInputs.of(flight)
+            if human_only and name in HUMAN_ONLY:
+                out = HUMAN_ONLY[name](inp, "")
+            else:
+                out = run_estimator(name, inp)
+                if human_only:
+                    out = replace(out, wrench=np.empty((0, 6)), extra={})
+            fut.set_result(out)
         except BaseException as err:  # handed to the one who takes it
             fut.set_exception(err)
 

@@ -184,6 +184,16 @@ class FlightInputs:
         return hold(v.t_ns, v.v, self.t_ns)
 
     @property
+    def first_velocity(self) -> FloatArray:
+        """(3,) m/s, world NED: :attr:`velocity` at the first IMU stamp, without holding the whole flight's when it is
+        not held yet (the UKF's prior needs only this sample)."""
+        if "velocity" in self.__dict__:
+            return np.asarray(self.velocity[0])
+        v = self.flight.velocity
+        first: FloatArray = hold(v.t_ns, v.v, self.t_ns[:1])[0]
+        return first
+
+    @property
     def velocity_rate_hz(self) -> float:
         return self.flight.velocity.rate_hz
 

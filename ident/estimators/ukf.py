@@ -41,7 +41,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -484,7 +484,7 @@ def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
     dt, m, J = inp.dt, inp.mass, inp.inertia
     R0 = inp.rotation[0]
     try:
-        v0 = inp.velocity[0]
+        v0 = inp.first_velocity
     except KeyError:
         v0 = np.zeros(3)
     F0 = R0 @ (m * inp.f_imu[0] - inp.applied[0, :3])  # world NED
@@ -599,9 +599,11 @@ def warm_up() -> None:
 
 
 def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numba",
-                 name: str | None = None) -> EstimatorOutput:
+                 name: str | None = None, human_only: bool = False) -> EstimatorOutput:
     """The UKF over a flight: the external wrench (N, 6) body FRD and the human wrench (Eq. 8 without ``Δm``; the
-    handle force and the yaw torque about the CoM with it)."""
+    handle force and the yaw torque about the CoM with it). ``human_only``: the external wrench is not kept (an
+    empty (0, 6) array, as :func:`ident.compare.compare_flight` keeps it with ``keep_outputs=False``; compiled engine:
+    never held for the whole flight, ~27 MB less for 10 minutes at 1 kHz)."""
     if engine not in ("numba", "filterpy"):
         raise EstimatorError(f"UKF: engine must be numba or filterpy, got {engine!r}")
     inp.rotation  # noqa: B018 - raises MissingStreamError naming 'pose' before the clock starts
@@ -613,15 +615,16 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
         n_states = su.n
         del su
         seconds = time.perf_counter() - t0
-        return from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
+        out = from_states(inp, X, augmented, seconds, name or ("ukf-dm" if augmented else "ukf"), engine, n_states)
+        return replace(out, wrench=np.empty((0, 6))) if human_only else out
     # the compiled loop's states turned into the output a window at a time: no (N, 9) state history of the whole
     # flight beside the output (~43 MB for 10 minutes at 1 kHz; the review's peak memory, issue 12)
     N = len(su.u)
-    wrench, human = np.empty((N, 6)), np.empty((N, 4))
+    wrench, human = np.empty((0 if human_only else N, 6)), np.empty((N, 4))
     dm = np.empty(N) if augmented else None
     for a, X in windows(su, keep):
-        _outputs_into(inp, X, augmented, wrench[a : a + len(X)], human[a : a + len(X)],
-                      None if dm is None else dm[a : a + len(X)])
+        _outputs_into(inp, X, augmented, np.empty((len(X), 6)) if human_only else wrench[a : a + len(X)],
+                      human[a : a + len(X)], None if dm is None else dm[a : a + len(X)])
     n_states = su.n
     del su
     seconds = time.perf_counter() - t0

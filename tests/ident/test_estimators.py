@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ident.estimators import ESTIMATORS, FlightInputs, momentum, run_estimator, ukf
+from ident.estimators import ESTIMATORS, EstimatorError, FlightInputs, momentum, run_estimator, ukf
 from ident.estimators import kf as kfm
 from palletrone_logs import FlightLog
 from replay.errors import MissingStreamError
@@ -94,6 +94,40 @@ def test_ukf_output_made_a_window_at_a_time_is_the_whole_flights(cargo4: FlightI
     for k in ref.extra:
         assert np.array_equal(out.extra[k], ref.extra[k])
     assert np.ptp(out.human[:, :2], axis=0).max() > 0.5  # the push moved the estimate: not a check of constants
+
+
+def test_ukf_human_only_is_the_same_human_wrench(cargo4: FlightInputs, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the review's UKF keeps no external wrench (issue 12): the same human wrench to the bit, an empty wrench; the
+    # prior's first velocity without holding the whole flight's is the held velocity's first row
+    monkeypatch.setattr(ukf, "WINDOW", 97)
+    full = ukf.ukf_estimate(cargo4)
+    lean = ukf.ukf_estimate(cargo4, human_only=True)
+    assert lean.wrench.shape == (0, 6) and np.array_equal(lean.human, full.human)
+    fresh = FlightInputs(cargo4.flight)
+    assert np.array_equal(fresh.first_velocity, cargo4.velocity[0]) and "velocity" not in fresh.__dict__
+
+
+def test_an_estimator_started_early_is_taken_by_the_comparison() -> None:
+    # start_estimator (the review's UKF, beside the replay): compare_flight takes its output instead of running it
+    # again, with the same figures as a comparison that ran it itself; taken once
+    from ident.compare import compare_flight
+    from ident.estimators import is_started, start_estimator, take_started
+    from replay.flight import FlightAnalysis
+
+    log = _sim("exp3-cargo", 3.0)
+    ref = compare_flight(FlightAnalysis(log, PAPER), None, ("dob", "ukf"), keep_outputs=False)
+    flight = FlightAnalysis(log, PAPER)
+    start_estimator(flight, "ukf", human_only=True)
+    start_estimator(flight, "ukf", human_only=True)  # twice: once
+    assert is_started(flight, "ukf")
+    got = compare_flight(flight, None, ("dob", "ukf"), keep_outputs=False)
+    assert not is_started(flight, "ukf") and take_started(flight, "ukf") is None
+    assert list(got.outputs) == ["dob", "ukf"]  # the order asked for, though the UKF was taken last
+    assert np.array_equal(got.outputs["ukf"].human, ref.outputs["ukf"].human)
+    a, b = got.summary.estimators["ukf"], ref.summary.estimators["ukf"]
+    assert a.rmse_N == b.rmse_N and a.lag_s == b.lag_s and a.error is None
+    with pytest.raises(EstimatorError, match="unknown estimator"):
+        start_estimator(flight, "nope")
 
 
 def test_compiled_momentum_matches_python(cargo4: FlightInputs) -> None:
