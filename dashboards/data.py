@@ -323,6 +323,10 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
 
         for name in EARLY_ESTIMATORS:
             start_estimator(flight, name, human_only=True)  # as the comparison keeps it (keep_outputs=False)
+    if identification and not lacks and not refused:  # the admittance fit's compiled loop, loaded beside the replay
+        from replay.lsim import warm_up
+
+        in_background(warm_up, name="palletrone-review-warm-up")
     step("estimators")
     if lacks:
         missing.append(f"estimators (DOB replay, comparison): the log lacks {lacks}")

@@ -30,6 +30,12 @@ def _recursion(Ad: FloatArray, Bd0: FloatArray, Bd1: FloatArray, u: FloatArray) 
     return x
 
 
+def warm_up() -> None:
+    """Load the compiled recursion (from numba's cache, ~0.25 s the first time in a process): the review does it in a
+    thread of its own, beside the replay, instead of in the identification's admittance fit."""
+    _recursion(np.eye(1), np.zeros(1), np.zeros(1), np.zeros(2))
+
+
 def lsim_foh(num: ArrayLike, den: ArrayLike, u: ArrayLike, dt: float) -> FloatArray:
     """The output (N,) of ``num(s)/den(s)`` (coefficients highest power first) driven by ``u`` (N,), sampled every
     ``dt`` s, from rest; the input linearly interpolated between samples, as ``scipy.signal.lsim(…, interp=True)``."""
