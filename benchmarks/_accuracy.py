@@ -39,7 +39,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import re
 import tempfile
 import time
@@ -339,20 +338,13 @@ def run_flights(seeds: Sequence[int], duration: float = DURATION_S, jobs: int = 
         return out
     import multiprocessing as mp
 
-    saved = {k: os.environ.get(k) for k in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    os.environ.update(dict.fromkeys(saved, "1"))
-    try:
-        with mp.get_context("spawn").Pool(jobs) as pool:
-            for sc in pool.imap_unordered(_run_one, todo):
-                out.append(sc)
-                if progress:
-                    print(f"flight {sc.seed}: {sc.seconds:.1f} s {sc.error or sc.fails() or 'ok'}", flush=True)
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+    from ident.batch import one_blas_thread
+
+    with one_blas_thread(), mp.get_context("spawn").Pool(jobs) as pool:  # the workers inherit one BLAS thread each
+        for sc in pool.imap_unordered(_run_one, todo):
+            out.append(sc)
+            if progress:
+                print(f"flight {sc.seed}: {sc.seconds:.1f} s {sc.error or sc.fails() or 'ok'}", flush=True)
     return sorted(out, key=lambda s: s.seed)
 
 

@@ -17,6 +17,7 @@ from palletrone_logs.ulog import ulog_metadata
 from palletrone_logs.ulog_writer import UlogTopic, encode_topics
 from palletrone_logs.writers import write
 from tests.conftest import SHARED, synthetic_flight
+from tests.test_logs_formats import assert_same
 
 PX4 = SHARED / "data" / "px4"
 # (file, PX4 hardware, parameters, sensor_combined samples) — pyulog's own figures for these files
@@ -29,14 +30,6 @@ def px4() -> Path:
     if not PX4.is_dir():
         pytest.fail(f"the PX4 logs are expected at {PX4} (../shared beside the repository)")
     return PX4
-
-
-def assert_same(a: FlightLog, b: FlightLog) -> None:
-    assert list(a) == list(b)
-    for name in a:
-        assert a[name].channels == b[name].channels, name
-        np.testing.assert_array_equal(a[name].t_ns, b[name].t_ns, err_msg=name)
-        np.testing.assert_array_equal(a[name].data, b[name].data, err_msg=name)
 
 
 # ---------------------------------------------------------------------------------------------------------------------

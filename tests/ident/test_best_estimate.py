@@ -27,10 +27,9 @@ from palletrone_logs import FlightLog, load
 from palletrone_logs.samples import sample_path
 from replay.flight import FlightAnalysis
 from replay.params import apply_overrides, load_profile
-from replay.plant import Cargo
-from replay.scenarios import CARGO_MASS, Push, get_scenario, pushes_profile
-from replay.sim import simulate
+from replay.scenarios import get_scenario
 from replay.simlog import run_scenario, to_flight_log
+from tests.conftest import pushes_around_cargo
 
 PAPER = load_profile("paper")
 FORCES = ("fx", "fy", "fz")
@@ -60,18 +59,9 @@ def samples() -> dict[str, dict[str, Any]]:
 
 @pytest.fixture(scope="module")
 def pushed() -> FlightLog:
-    """Pushes at the handle (x 10 N, y -8 N, z 12 N, yaw 3 N·m) before and after 2.93 kg of cargo is placed
-    off-centre at 3.5 s (1.5 s of hover after it); 500 Hz loop, every stream at it (seeded)."""
-    params = apply_overrides(PAPER, ["loop.rate_hz=500"])
-    p = []
-    for s in (0.6, LOAD_AT + 1.5):
-        p += [Push(0, 10.0, s, s + 0.9, 0.25), Push(1, -8.0, s + 0.4, s + 1.3, 0.25),
-              Push(2, 12.0, s + 1.2, s + 1.9, 0.2), Push(5, 3.0, s + 1.7, s + 2.4, 0.2)]
-    duration = 8.0
-    t = np.arange(round(duration * params.loop.rate_hz)) * params.loop.dt
-    res = simulate(params, duration, human=pushes_profile(p)(t),
-                   cargo_events=((LOAD_AT, Cargo(CARGO_MASS, (0.1, 0.05, -0.25))),), seed=4)
-    return to_flight_log(res, params, name="pushed-cargo")
+    """Pushes before and after 2.93 kg of cargo is placed off-centre at 3.5 s (1.5 s of hover after it); 500 Hz
+    loop, every stream at it (seeded: tests.conftest.pushes_around_cargo)."""
+    return pushes_around_cargo(500, LOAD_AT, 1.5, 8.0, 4, "pushed-cargo")
 
 
 # -- item 3: compare runs the post-flight estimates by default -------------------------------------------------------
