@@ -46,7 +46,7 @@ fuzz: install-dev
 	$(BIN)/python benchmarks/fuzz_readers.py --cases 10000 --seed 1 --markdown benchmarks/out/fuzz_readers.md
 
 baselines: install-dev
-	$(BIN)/palletrone-replay regress sample_logs --baselines tests/baselines --update
+	$(BIN)/palletrone-ident regress sample_logs --baselines tests/baselines --update
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -31,8 +31,10 @@ The figures (:data:`FIGURES`; per flight in :class:`FlightScore`, over flights i
 * ``onboard``: the replay's largest relative deviation from the log's ``onboard_estimate`` (DOB and Eq. 8 channels;
   :attr:`replay.estimate.EstimateResult.max_rel_deviation`).
 
-A figure missing its target on a flight is *warned* when the product's warnings on that flight say the figure is
-not to be trusted there (:data:`WARNS`), else *silent*: a confident wrong number.
+A miss is *warned* when the product's warnings on that flight name it (:func:`warned_items`): the phantom boundary,
+the segment whose mass (and CoM) is off, the stretch where a disturbance was missed or the flagged span that was a
+false alarm; the replay's limits are said for the whole flight (:data:`WARNS`). Else it is *silent* (unwarned): a
+confident wrong number. Per figure the summary counts both, and the mass p95 of the segments reported with no warning.
 """
 
 from __future__ import annotations
@@ -65,12 +67,59 @@ DURATION_S = 30.0
 
 WARNS: dict[str, re.Pattern[str]] = {
     "onboard": re.compile(r"cannot reproduce the on-board"),
-    "mass": re.compile(r"^segment .*without contact|uncertain|mass .*(withheld|implausible)", re.IGNORECASE),
 }
-"""Per figure family, the warnings that say a figure of it is not to be trusted on that flight: the replay's
-limits (:func:`replay.estimate.onboard_limits`) for ``onboard``; for ``mass_err`` and ``com_err``, a segment with
-too little contact-free flight for the force balance, an uncertain or withheld mass. A phantom or missed cargo event
-and an inertia reported identifiable have no such warning: a miss of theirs is always silent."""
+"""Per figure family, the warnings that say a figure of it is not to be trusted on the whole flight: the replay's
+limits (:func:`replay.estimate.onboard_limits`) for ``onboard``. The other figures are judged per item — a boundary,
+a segment, a span — by what the warnings name (:func:`warned_items`)."""
+BOUNDARY_WARN = re.compile(r"mass segment boundary at (-?[\d.]+) s not confirmed")
+"""A mass segment boundary the product does not confirm as cargo (:data:`ident.mass.BOUNDARY_UNCONFIRMED`; times
+from the first IMU sample): a phantom there is warned, and so is the mass of the segments either side."""
+SEGMENT_WARN = (re.compile(r"segment (\d+) \((-?[\d.]+)-(-?[\d.]+) s\)"), re.compile(r"mass of segment (\d+) "),
+                re.compile(r"^segment (-?[\d.]+)-(-?[\d.]+) s: only"))
+"""How a mass warning names its segment: by index and span, by index, or by span (the vertical least squares')."""
+MASS_WORDS = re.compile(r"mass", re.IGNORECASE)
+SPAN_WARN = (re.compile(r"^disturbances not judged at (-?[\d.]+)-(-?[\d.]+) s"),
+             re.compile(r"^disturbances in segment \d+ \((-?[\d.]+)-(-?[\d.]+) s\) judged against"))
+"""The stretches where the product says its disturbance rule cannot judge (:mod:`ident.events`): a miss overlapping
+one is warned, and a false alarm inside a segment it says has no static level (the second pattern)."""
+UNCONFIRMED_WARN = re.compile(r"^disturbance at (-?[\d.]+)-(-?[\d.]+) s unconfirmed")
+"""A flagged disturbance the product itself does not confirm (:mod:`ident.events`): a false alarm it names is
+warned."""
+
+
+@dataclass(frozen=True)
+class Warned:
+    """What a flight's warnings name (times in s from the first IMU sample): unconfirmed boundaries, segments whose
+    mass is uncertain (indices), and stretches where disturbances are not judged."""
+
+    boundaries: tuple[float, ...]
+    segments: frozenset[int]
+    spans: tuple[tuple[float, float], ...]
+    unconfirmed: tuple[tuple[float, float], ...] = ()
+    unlevelled: tuple[tuple[float, float], ...] = ()  # segments with no static level: their flags are unconfirmed
+
+
+def warned_items(warnings: Sequence[str], segments: Sequence[dict[str, Any]]) -> Warned:
+    """The boundaries, segments and spans ``warnings`` name, for a report's ``mass_segments``."""
+    bounds: list[float] = []
+    segs: set[int] = set()
+    spans: list[tuple[float, float]] = []
+    unconfirmed: list[tuple[float, float]] = []
+    unlevelled: list[tuple[float, float]] = []
+    for w in warnings:
+        bounds += [float(t) for t in BOUNDARY_WARN.findall(w)]
+        unconfirmed += [(float(a), float(b)) for a, b in UNCONFIRMED_WARN.findall(w)]
+        for a, b in (m for r in SPAN_WARN for m in r.findall(w)):
+            spans.append((float(a), float(b)))
+        unlevelled += [(float(a), float(b)) for a, b in SPAN_WARN[1].findall(w)]
+        if not MASS_WORDS.search(w):
+            continue
+        segs.update(int(i) for i, _, _ in SEGMENT_WARN[0].findall(w))
+        segs.update(int(i) for i in SEGMENT_WARN[1].findall(w))
+        for a, b in SEGMENT_WARN[2].findall(w):
+            segs.update(i for i, s in enumerate(segments)
+                        if abs(s["t_start_s"] - float(a)) <= 0.051 and abs(s["t_end_s"] - float(b)) <= 0.051)
+    return Warned(tuple(bounds), frozenset(segs), tuple(spans), tuple(unconfirmed), tuple(unlevelled))
 
 
 # -- flight classes ----------------------------------------------------------------------------------------------------
@@ -150,19 +199,25 @@ class FlightScore:
     error: str | None = None
     seconds: float = 0.0
     phantom: list[float] = field(default_factory=list)  # boundary times
+    phantom_warned: list[bool] = field(default_factory=list)  # per phantom boundary: the product warns of it
     gust_as_cargo: list[float] = field(default_factory=list)
+    gust_as_cargo_warned: list[bool] = field(default_factory=list)
     cargo_missed: list[float] = field(default_factory=list)  # true event times
     cargo_events: int = 0
     cargo_events_unscored: int = 0  # in the first SETTLE_S
     mass_err: list[float] = field(default_factory=list)  # relative, per true segment
+    mass_warned: list[bool] = field(default_factory=list)  # per true segment: its reported segment's mass is warned
     mass_withheld: int = 0
     com_err_mm: list[float] = field(default_factory=list)
+    com_warned: list[bool] = field(default_factory=list)
     inertia_wrong: list[str] = field(default_factory=list)  # "segment axis: J vs J_true"
     inertia_checked: int = 0
     dist_flagged: int = 0
     dist_tp: int = 0
     dist_true: int = 0
     dist_hits: int = 0
+    dist_fa_warned: int = 0  # false alarms in a stretch the product says it cannot judge
+    dist_miss_warned: int = 0  # misses in such a stretch
     dob_ratio: float | None = None
     dob_rmse: float | None = None
     textbook_rmse: float | None = None
@@ -198,9 +253,26 @@ class FlightScore:
         return out
 
     def silent_fails(self) -> dict[str, str]:
-        """:meth:`fails` less those the product's warnings on this flight own up to (:data:`WARNS`)."""
-        family = {"mass_err": "mass", "com_err": "mass", "onboard": "onboard"}
-        return {k: v for k, v in self.fails().items() if k not in family or not self.warned(family[k])}
+        """:meth:`fails` less those the product's warnings on this flight own up to: the replay's limits for the whole
+        flight (:data:`WARNS`); per boundary, segment or span for the others (:func:`warned_items`)."""
+        out = {}
+        for k, v in self.fails().items():
+            if k == "onboard" and self.warned("onboard"):
+                continue
+            if k == "phantom" and all(self.phantom_warned):
+                continue
+            if k == "gust_as_cargo" and all(self.gust_as_cargo_warned):
+                continue
+            if k == "mass_err" and all(w for e, w in zip(self.mass_err, self.mass_warned, strict=True)
+                                       if e > MASS_REL):
+                continue
+            if k == "com_err" and all(w for e, w in zip(self.com_err_mm, self.com_warned, strict=True) if e > COM_MM):
+                continue
+            if k == "disturbances" and self.dist_fa_warned == self.dist_flagged - self.dist_tp \
+                    and self.dist_miss_warned == self.dist_true - self.dist_hits:
+                continue
+            out[k] = v
+        return out
 
     def to_json(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -232,11 +304,15 @@ def score_flight(spec: Any, log: Any, report: dict[str, Any], cmp: Any, fa: Any)
     true_events = [t for t in all_events if t >= SETTLE_S]
     sc.cargo_events, sc.cargo_events_unscored = len(true_events), len(all_events) - len(true_events)
     windy = [(e.start_s, e.end_s) for e in spec.events if e.kind in ("gust", "pull")]
+    said = warned_items(sc.warnings, segs)
     for b in bounds:
         if not any(abs(b - e) <= PHANTOM_S for e in true_events):
+            warned = any(abs(b - t0 - w) <= 0.011 for w in said.boundaries)
             sc.phantom.append(b)
+            sc.phantom_warned.append(warned)
             if any(s - PHANTOM_S <= b <= e + PHANTOM_S for s, e in windy):
                 sc.gust_as_cargo.append(b)
+                sc.gust_as_cargo_warned.append(warned)
     sc.cargo_missed = [e for e in true_events if not any(abs(b - e) <= CARGO_OFF_S for b in bounds)]
 
     def best_segment(a: float, b: float) -> int | None:
@@ -249,13 +325,18 @@ def score_flight(spec: Any, log: Any, report: dict[str, Any], cmp: Any, fa: Any)
             continue  # ended in the filters' start-up (above)
         i = best_segment(max(ts.start_s, SETTLE_S), ts.end_s)
         m = None if i is None else segs[i]["mass_kg"]
+        # its mass is warned when a warning names the segment, or an unconfirmed boundary of it
+        seg_warned = i is not None and (i in said.segments or any(
+            abs(segs[i][edge] - w) <= 0.011 for w in said.boundaries for edge in ("t_start_s", "t_end_s")))
         if m is None or not math.isfinite(m):
             sc.mass_withheld += 1
         else:
             sc.mass_err.append(abs(m - ts.mass_kg) / ts.mass_kg)
+            sc.mass_warned.append(bool(seg_warned))
         com = coms[i] if i is not None and i < len(coms) else None
         if com is not None and len(com) >= 2 and all(c is not None and math.isfinite(c) for c in com[:2]):
             sc.com_err_mm.append(1e3 * math.hypot(com[0] - ts.com_m[0], com[1] - ts.com_m[1]))
+            sc.com_warned.append(bool(seg_warned))  # the CoM is the segment's static torque over its mass
     for i, inr in enumerate(report.get("inertia_by_segment") or []):
         s = segs[i] if i < len(segs) else None
         if s is None:
@@ -272,8 +353,25 @@ def score_flight(spec: Any, log: Any, report: dict[str, Any], cmp: Any, fa: Any)
                 sc.inertia_wrong.append(f"segment {i} J_{axis}{axis} {J:.3f} vs {jt:.3f}")
     ds = cmp.summary.disturbance_score
     if ds is not None:
+        from ident.score import MATCH_SLACK_S
+
         sc.dist_flagged, sc.dist_tp, sc.dist_true, sc.dist_hits = ds.flagged, ds.true_positives, \
             len(ds.truth_spans), ds.hits
+        flagged = cmp.summary.disturbances
+
+        def near(a: float, b: float) -> bool:  # a span (s from the first IMU sample) in a stretch said not judged
+            return any(a <= w1 + MATCH_SLACK_S and w0 <= b + MATCH_SLACK_S for w0, w1 in said.spans)
+
+        def match(d: Any, t: Any) -> bool:
+            return bool(d.t_start_s <= t.t_end_s + MATCH_SLACK_S and t.t_start_s <= d.t_end_s + MATCH_SLACK_S)
+
+        sc.dist_fa_warned = sum(any(abs(d.t_start_s - a) <= 0.011 and abs(d.t_end_s - b) <= 0.011
+                                    for a, b in said.unconfirmed)
+                                or any(min(d.t_end_s, b) - max(d.t_start_s, a) >= 0.5 * (d.t_end_s - d.t_start_s)
+                                       for a, b in said.unlevelled)
+                                for d in flagged if not any(match(d, t) for t in ds.truth_spans))
+        sc.dist_miss_warned = sum(near(t.t_start_s, t.t_end_s) for t in ds.truth_spans
+                                  if not any(match(d, t) for d in flagged))
     # the human force: the product's estimators and the textbook DOB on the same samples
     series = cmp.series
     t_s = (series["t_ns"].to_numpy() - int(series["t_ns"].iloc[0])) * 1e-9
@@ -381,18 +479,31 @@ def summarize(scores: Iterable[FlightScore]) -> Summary:
     true, hits = sum(s.dist_true for s in sc), sum(s.dist_hits for s in sc)
     prec = tp / flagged if flagged else None
     rec = hits / true if true else None
+    mass_w = [(e, w) for s in sc for e, w in zip(s.mass_err, s.mass_warned, strict=True)]
+    com_w = [(e, w) for s in sc for e, w in zip(s.com_err_mm, s.com_warned, strict=True)]
+    confident = [e for e, w in mass_w if not w]
+    fa, miss = flagged - tp, true - hits
+    fa_w, miss_w = sum(s.dist_fa_warned for s in sc), sum(s.dist_miss_warned for s in sc)
     values: dict[str, dict[str, Any]] = {
-        "phantom": {"count": sum(len(s.phantom) for s in sc), "boundaries": sum(len(s.phantom) for s in sc)},
-        "gust_as_cargo": {"count": sum(len(s.gust_as_cargo) for s in sc)},
+        "phantom": {"count": sum(len(s.phantom) for s in sc), "boundaries": sum(len(s.phantom) for s in sc),
+                    "unwarned": sum(not w for s in sc for w in s.phantom_warned)},
+        "gust_as_cargo": {"count": sum(len(s.gust_as_cargo) for s in sc),
+                          "unwarned": sum(not w for s in sc for w in s.gust_as_cargo_warned)},
         "cargo_missed": {"count": sum(len(s.cargo_missed) for s in sc), "of": sum(s.cargo_events for s in sc),
                          "unscored": sum(s.cargo_events_unscored for s in sc)},
         "mass_err": {"p50": _pct(mass, 50), "p95": _pct(mass, 95), "max": _pct(mass, 100), "n": len(mass),
-                     "withheld": sum(s.mass_withheld for s in sc)},
-        "com_err": {"p50": _pct(com, 50), "p95": _pct(com, 95), "max": _pct(com, 100), "n": len(com)},
+                     "withheld": sum(s.mass_withheld for s in sc), "over": sum(e > MASS_REL for e, _ in mass_w),
+                     "over_unwarned": sum(e > MASS_REL and not w for e, w in mass_w),
+                     "confident_n": len(confident), "confident_p95": _pct(confident, 95),
+                     "confident_max": _pct(confident, 100)},
+        "com_err": {"p50": _pct(com, 50), "p95": _pct(com, 95), "max": _pct(com, 100), "n": len(com),
+                    "over": sum(e > COM_MM for e, _ in com_w),
+                    "over_unwarned": sum(e > COM_MM and not w for e, w in com_w)},
         "inertia_wrong": {"count": sum(len(s.inertia_wrong) for s in sc),
                           "of": sum(s.inertia_checked for s in sc)},
         "disturbances": {"precision": prec, "recall": rec, "flagged": flagged, "true_positives": tp,
-                         "true_spans": true, "hits": hits},
+                         "true_spans": true, "hits": hits, "false_alarms": fa, "false_alarms_unwarned": fa - fa_w,
+                         "misses": miss, "misses_unwarned": miss - miss_w},
         "dob_ratio": {"p50": _pct(dob, 50), "p95": _pct(dob, 95), "max": _pct(dob, 100), "n": len(dob)},
         "best_ratio": {"p50": _pct(best, 50), "p95": _pct(best, 95), "max": _pct(best, 100), "n": len(best)},
         "onboard": {"p50": _pct(onb, 50), "p95": _pct(onb, 95), "max": _pct(onb, 100), "n": len(onb),
@@ -427,31 +538,36 @@ def _seeds(seeds: list[int], n: int = 12) -> str:
 
 
 def markdown(scores: Sequence[FlightScore], header: str = "", compact: bool = False) -> str:
-    """The tables: one row per figure over every flight, then the per-class breakdown, then (unless ``compact``: the
-    README's) the human-force RMSE per estimator and class and the failing flights."""
+    """The tables: one row per figure over every flight, the per-class breakdown, the human-force RMSE per estimator
+    and class with the winners, then (unless ``compact``: the README's) the failing flights."""
     s = summarize(scores)
     v = s.values
     pr = v["disturbances"]
     mark = {True: "met", False: "**not met**"}
     rows = [
         ("phantom mass segments (boundary with no true event within 0.5 s)", "0",
-         f"{v['phantom']['count']} boundaries", "phantom"),
-        ("gusts or pulls reported as cargo", "0", f"{v['gust_as_cargo']['count']}", "gust_as_cargo"),
+         f"{v['phantom']['count']} boundaries ({v['phantom']['unwarned']} unwarned)", "phantom"),
+        ("gusts or pulls reported as cargo", "0",
+         f"{v['gust_as_cargo']['count']} ({v['gust_as_cargo']['unwarned']} unwarned)", "gust_as_cargo"),
         ("cargo events missed, or placed > 0.3 s off", "0",
          f"{v['cargo_missed']['count']} of {v['cargo_missed']['of']} ({v['cargo_missed']['unscored']} more in the "
          f"first {SETTLE_S:g} s, not scored)", "cargo_missed"),
         ("mass error per true segment (p50 / p95 / max)", "p95 ≤ 0.5 %",
          f"{_f(_m(v['mass_err']['p50']), '.2f')} / {_f(_m(v['mass_err']['p95']), '.2f')} / "
          f"{_f(_m(v['mass_err']['max']), '.2f')} % ({v['mass_err']['n']} segments, {v['mass_err']['withheld']} "
-         f"withheld)", "mass_err"),
+         f"withheld; {v['mass_err']['over']} over 0.5 %, {v['mass_err']['over_unwarned']} of them unwarned; the "
+         f"{v['mass_err']['confident_n']} segments with no warning: p95 {_f(_m(v['mass_err']['confident_p95']), '.2f')}"
+         f" / max {_f(_m(v['mass_err']['confident_max']), '.2f')} %)", "mass_err"),
         ("CoM offset error, horizontal (p50 / p95 / max)", "p95 ≤ 3 mm",
-         f"{_f(v['com_err']['p50'], '.1f')} / {_f(v['com_err']['p95'], '.1f')} / {_f(v['com_err']['max'], '.1f')} mm",
-         "com_err"),
+         f"{_f(v['com_err']['p50'], '.1f')} / {_f(v['com_err']['p95'], '.1f')} / {_f(v['com_err']['max'], '.1f')} mm"
+         f" ({v['com_err']['over']} over 3 mm, {v['com_err']['over_unwarned']} unwarned)", "com_err"),
         ("inertia wrong by > 10 % yet reported identifiable", "0",
          f"{v['inertia_wrong']['count']} of {v['inertia_wrong']['of']} identifiable axes", "inertia_wrong"),
         ("disturbance spans vs external_wrench_truth (precision / recall)", "≥ 0.95 each",
          f"{_f(pr['precision'], '.2f')} / {_f(pr['recall'], '.2f')} ({pr['true_positives']} of {pr['flagged']} "
-         f"flagged; {pr['hits']} of {pr['true_spans']} true spans)", "disturbances"),
+         f"flagged; {pr['hits']} of {pr['true_spans']} true spans; false alarms {pr['false_alarms']} "
+         f"({pr['false_alarms_unwarned']} unwarned), misses {pr['misses']} ({pr['misses_unwarned']} unwarned))",
+         "disturbances"),
         ("DOB human-force RMSE / textbook DOB's (p50 / p95 / max)", "≤ 1.02 ×",
          f"{_f(v['dob_ratio']['p50'], '.4f')} / {_f(v['dob_ratio']['p95'], '.4f')} / "
          f"{_f(v['dob_ratio']['max'], '.4f')}", "dob_ratio"),
@@ -464,7 +580,8 @@ def markdown(scores: Sequence[FlightScore], header: str = "", compact: bool = Fa
     ]
     out = [header.rstrip(), ""] if header else []
     out += [f"{s.flights} flights scored ({s.refused} refused by the simulator: lost control).", "",
-            "| figure | target | measured | status | failing flights (seeds) | of them with no warning |",
+            "| figure | target | measured | status | failing flights (seeds) | of them with a miss the product "
+            "does not warn of |",
             "| --- | --- | --- | --- | --- | --- |"]
     for name, target, measured, key in rows:
         status = "reported" if key == "best_ratio" else mark[s.ok[key]]
@@ -488,18 +605,27 @@ def markdown(scores: Sequence[FlightScore], header: str = "", compact: bool = Fa
             f"{_f(cv['disturbances']['precision'], '.2f')} / {_f(cv['disturbances']['recall'], '.2f')} | "
             f"{_f(cv['dob_ratio']['max'], '.3f')} | {_f(cv['best_ratio']['p50'], '.2f')} | "
             f"{cv['onboard']['over']} |")
-    if compact:
-        return "\n".join(out) + "\n"
-    out += ["", "Human-force RMSE (fx, fy, fz together, N) per estimator, median over the flights of each class "
-            "(the lowest in bold):", ""]
+    out += ["", "Human-force RMSE (fx, fy, fz together, N, after 0.5 s, against `human_wrench_truth`) per estimator, "
+            "median over the flights of each class (the lowest in bold), which estimator wins (lowest median), the "
+            "causal one that wins (what runs on board), and on how many of the class's flights the winner is the "
+            "lowest:", ""]
     names = sorted({n for x in ok_scores for n in x.rmse if n != "best"}, key=_est_order)
-    out += ["| class | " + " | ".join(names) + " |", "| --- |" + " --- |" * len(names)]
+    out += ["| class | flights | " + " | ".join(names) + " | wins | causal wins | winner lowest on |",
+            "| --- | --- |" + " --- |" * (len(names) + 3)]
     for c in ["all flights", *classes]:
         sub = ok_scores if c == "all flights" else [x for x in ok_scores if c in x.classes]
         med = {n: _pct([x.rmse[n] for x in sub if x.rmse.get(n) is not None], 50) for n in names}
-        lo = min((m for m in med.values() if m is not None), default=None)
+        have = {n: m for n, m in med.items() if m is not None}
+        lo = min(have.values(), default=None)
         cells = [("**" + _f(m, ".2f") + "**") if m is not None and m == lo else _f(m, ".2f") for m in med.values()]
-        out.append(f"| {c} | " + " | ".join(cells) + " |")
+        win = min(have, key=lambda n: have[n]) if have else "-"
+        causal = {n: m for n, m in have.items() if n in CAUSAL}
+        cwin = min(causal, key=lambda n: causal[n]) if causal else "-"
+        lowest = sum(1 for x in sub if x.rmse.get(win) is not None and all(
+            x.rmse[win] <= (v if v is not None else math.inf) for n, v in x.rmse.items() if n != "best"))
+        out.append(f"| {c} | {len(sub)} | " + " | ".join(cells) + f" | {win} | {cwin} | {lowest} of {len(sub)} |")
+    if compact:
+        return "\n".join(out) + "\n"
     bad = [x for x in ok_scores if x.fails()]
     if bad:
         out += ["", "Flights missing a target (warned: the product's warnings on the flight say so):", "",
@@ -530,6 +656,8 @@ def _class_order(c: str) -> int:
 
 
 _EST_ORDER = ("dob", "kf", "ukf", "momentum", "dob-id", "zero-phase", "kf-rts")
+CAUSAL = ("dob", "kf", "ukf", "momentum")
+"""The estimators that could run on board (each sample from the past only); the others are post-flight."""
 
 
 def _est_order(n: str) -> tuple[int, str]:

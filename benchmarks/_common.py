@@ -10,6 +10,9 @@ its block in the README.
   one, and a warning when the code changed while the benchmark ran.
 * :func:`replace_block` / :func:`write_readme`: a table lives in the README between ``<!-- bench-NAME:start -->`` and
   ``<!-- bench-NAME:end -->``; ``--readme`` replaces what is between the markers and nothing else.
+* The rest of a script's frame: :func:`parser` and :func:`output_options` (``--markdown``, ``--readme``),
+  :func:`write_table` (the table to stdout, ``--markdown`` and the README block), :func:`median_time` (the median
+  of repeated calls) and :func:`machine_line` (Python, numpy, CPUs and the load average under a table's title).
 """
 
 from __future__ import annotations
@@ -18,13 +21,17 @@ import argparse
 import datetime as _dt
 import hashlib
 import os
+import platform
 import shlex
+import statistics
 import subprocess
 import sys
 import tempfile
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
@@ -217,6 +224,67 @@ def write_readme(path: Path, block: str, body: str) -> None:
 def add_readme_option(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--readme", type=Path, nargs="?", const=README, default=None, metavar="PATH",
                     help=f"also replace this script's block in the README (default {README.relative_to(ROOT)})")
+
+
+# -- the frame of a benchmark script -----------------------------------------------------------------------------------
+
+
+def parser(doc: str | None) -> argparse.ArgumentParser:
+    """A script's parser: its description the first paragraph of the script's docstring ``doc``, shown as written."""
+    return argparse.ArgumentParser(description=(doc or "").split("\n\n")[0],
+                                   formatter_class=argparse.RawTextHelpFormatter)
+
+
+def output_options(ap: argparse.ArgumentParser, markdown_help: str = "also write the table to this file") -> None:
+    """``--markdown FILE`` and ``--readme [PATH]`` (:func:`add_readme_option`): where the table goes besides stdout
+    (:func:`write_table`)."""
+    ap.add_argument("--markdown", type=Path, help=markdown_help)
+    add_readme_option(ap)
+
+
+def write_table(text: str, args: argparse.Namespace, block: str) -> None:
+    """The table ``text`` to stdout, to ``--markdown`` (its directory made) and into the README's ``block``
+    (``--readme``)."""
+    print(text)
+    if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
+        args.markdown.write_text(text, encoding="utf-8")
+    if args.readme is not None:
+        write_readme(args.readme, block, text)
+
+
+def median_time(fn: Callable[[], Any], repeat: int, cpu: list[float] | None = None) -> tuple[float, list[float], Any]:
+    """Median wall time of ``repeat`` calls of ``fn``, all the times, and the last result; ``cpu``: a list refilled
+    with each call's process CPU time (the machine may be shared). The previous result is released before each call,
+    as in a program that runs one computation after another (its memory can be reused)."""
+    times: list[float] = []
+    out: Any = None
+    if cpu is not None:
+        cpu.clear()
+    for _ in range(repeat):
+        out = None
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        if cpu is not None:
+            cpu.append(time.process_time() - c0)
+    return statistics.median(times), times, out
+
+
+def load_average() -> float:
+    """The 1-minute load average (NaN where the system has none)."""
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
+def machine_line(load: float | None = None) -> str:
+    """``Python 3.11.7, numpy 2.1.0, 2 CPUs, load average at the end 1.23``: the machine under a table's title
+    (``load``: the load average, default :func:`load_average` now)."""
+    import numpy as np
+
+    if load is None:
+        load = load_average()
+    return (f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the "
+            f"end {load:.2f}")
 
 
 def publish_table(args: argparse.Namespace, block: str, prov: Provenance, text: str) -> None:

@@ -12,10 +12,10 @@ and ``ident.compare.compare_flight`` (every default estimator) over one ``replay
 ``benchmarks/_accuracy.py`` (shared with ``tests/ident/test_accuracy.py``, which runs 20 of these flights with the
 same thresholds). The DOB is compared with a textbook DOB written in ``_accuracy.py`` from the paper alone.
 
-Output: a table per figure (p50 / p95 / max or counts, target met or not, the failing seeds and which of them the
-product did not warn about), the breakdown per flight class (what the flight contains, how it was timed, written),
-the human-force RMSE per estimator and class, and every failing flight — to stdout and ``--markdown``; the README's
-block (``--readme``) gets the first two.
+Output: a table per figure (p50 / p95 / max or counts, target met or not, the failing seeds and which of them have a
+miss the product did not warn about), the breakdown per flight class (what the flight contains, how it was timed,
+written), the human-force RMSE per estimator and class with the winners, and every failing flight — to stdout and
+``--markdown``; the README's block (``--readme``) gets all but the failing flights.
 
 Usage::
 

@@ -26,8 +26,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
@@ -40,7 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
+from benchmarks._common import Provenance, machine_line, median_time, output_options, parser, write_table  # noqa: E402
 from ident.compare import compare_flight  # noqa: E402
 from ident.estimators import FlightInputs, momentum, ukf, warm_up  # noqa: E402
 from ident.estimators import kf as kfm  # noqa: E402
@@ -71,15 +69,7 @@ CPU_TIMES: list[float] = []  # process CPU time of each timed call (the machine 
 
 
 def _median(fn: Any, repeat: int) -> tuple[float, list[float], Any]:
-    times, out = [], None
-    CPU_TIMES.clear()
-    for _ in range(repeat):
-        out = None
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-        CPU_TIMES.append(time.process_time() - c0)
-    return statistics.median(times), times, out
+    return median_time(fn, repeat, CPU_TIMES)
 
 
 def references(log: FlightLog, params: Params, args: argparse.Namespace) -> list[dict[str, Any]]:
@@ -132,7 +122,6 @@ def log_window(log: FlightLog, t_end_ns: int) -> FlightLog:
 
 def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[float], cpu: list[float],
              rep: dict[str, Any], refs: list[dict[str, Any]], prov: Provenance) -> str:
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     med = statistics.median(times)
     lines = [
         f"#### Compare benchmark: {args.minutes:g} min at 1 kHz ({n:,} IMU samples), scenario `{args.scenario}` "
@@ -140,8 +129,7 @@ def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[flo
         "",
         prov.line(),
         "",
-        f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
-        f"{load:.2f}. numba loops compiled or loaded from the cache in {compile_s:.2f} s before timing.",
+        f"{machine_line()}. numba loops compiled or loaded from the cache in {compile_s:.2f} s before timing.",
         "",
         f"**`compare_flight` with dob, kf, ukf, momentum: {med:.2f} s** (target <= 30 s; every run: "
         + ", ".join(f"{x:.2f}" for x in times) + " s; process CPU time, median "
@@ -171,7 +159,7 @@ def markdown(args: argparse.Namespace, n: int, compile_s: float, times: list[flo
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the flight (default 10)")
     ap.add_argument("--repeat", type=int, default=3, help="repeats, median shown (3)")
     ap.add_argument("--kf-seconds", type=float, default=5.0, help="filterpy KF window (5 s)")
@@ -179,8 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--python-seconds", type=float, default=5.0, help="Python momentum-observer window (5 s)")
     ap.add_argument("--scenario", default="exp3-cargo", choices=sorted(SCENARIOS))
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    add_readme_option(ap)
+    output_options(ap)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     prov = Provenance.start(__file__, argv, PACKAGES)
@@ -197,12 +184,7 @@ def main(argv: list[str] | None = None) -> int:
     refs = references(log, params, args)
     prov.finish()
     text = markdown(args, len(log["imu"]), compile_s, times, cpu, res.report, refs, prov)
-    print(text)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text, encoding="utf-8")
-    if args.readme is not None:
-        write_readme(args.readme, README_BLOCK, text)
+    write_table(text, args, README_BLOCK)
     return 0
 
 

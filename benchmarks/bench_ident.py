@@ -56,7 +56,7 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-from benchmarks._common import Provenance, add_readme_option, file_note, write_readme  # noqa: E402
+from benchmarks._common import Provenance, file_note, output_options, parser, write_table  # noqa: E402
 
 PY = sys.executable
 PACKAGES = ("palletrone_logs", "replay", "ident")  # what the benchmark exercises (the code fingerprint covers these)
@@ -277,14 +277,13 @@ def profile(flight: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--minutes", type=float, default=10.0, help="length of each flight (default 10)")
     ap.add_argument("--flights", type=int, default=8, help="flights in the batch (default 8)")
     ap.add_argument("--repeat", type=int, default=3, help="repeats of every measurement, median shown (3)")
     ap.add_argument("--scenario", default="ident-excitation", help="human wrench (ident-excitation)")
     ap.add_argument("--out-dir", type=Path, default=HERE / "out" / "ident_flights", help="where the flights are kept")
-    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    add_readme_option(ap)
+    output_options(ap)
     ap.add_argument("--profile", action="store_true", help="print a cProfile of identify on the first flight")
     ap.add_argument("--only", choices=["identify", "batch"], help="run only (a) or only (b)")
     ap.add_argument("--blas-threads", type=int, help="set OPENBLAS_NUM_THREADS / OMP_NUM_THREADS for every measured "
@@ -312,12 +311,7 @@ def main(argv: list[str] | None = None) -> int:
             batch = bench_batch(flights, args.repeat, Path(tmp))
     prov.finish()
     text = markdown(args, flights, ident, batch, prov)
-    print(text)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text, encoding="utf-8")
-    if args.readme is not None:
-        write_readme(args.readme, README_BLOCK, text)
+    write_table(text, args, README_BLOCK)
     return 0
 
 

@@ -63,7 +63,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, file_note, fingerprint, write_readme  # noqa: E402
+from benchmarks._common import Provenance, file_note, fingerprint, load_average, output_options, write_readme  # noqa: E402
 
 PACKAGES = ("palletrone_logs",)  # what the benchmark exercises (the code fingerprint covers these)
 README_BLOCK = "bench-load"
@@ -386,8 +386,8 @@ def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Nam
     meta = (f"Import-only child peak RSS {imports_rss / MIB:.0f} MiB (subtracted for the increment). "
             f"Python {platform.python_version()}, numpy {np.__version__}, rosbags {_version('rosbags', rosbags)}, "
             f"pyulog {_version('pyulog', None)}, "
-            f"{_ncpu()} CPUs, load average at the end {_load():.2f}. Files: {files}; read once before timing (warm "
-            "page cache); ours and the baseline alternate.")
+            f"{_ncpu()} CPUs, load average at the end {load_average():.2f}. Files: {files}; read once before timing "
+            "(warm page cache); ours and the baseline alternate.")
     every = "; ".join(f"{FORMAT_NAMES[r['format']]} ours {', '.join(f'{x:.2f}' for x in r['ours_all'])}, baseline "
                       f"{', '.join(f'{x:.1f}' for x in r['baseline_all'])}" for r in results)
     meta += f" Every run (s, in order): {every}."
@@ -395,12 +395,6 @@ def report(results: list[dict[str, Any]], imports_rss: float, args: argparse.Nam
                f"(✓/✗ shown there only); on ULog ours ≤ {TARGET_ULOG_OVERHEAD:g}× pyulog + extraction by hand; RSS "
                f"increment ≤ {TARGET_RSS_RATIO:g}× the decoded arrays (all formats).")
     return "\n".join([title, "", prov.line(), "", *lines, "", meta, targets]) + "\n"
-
-
-def _load() -> float:
-    import os
-
-    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
 
 def _version(dist: str, module: Any) -> str:
@@ -507,8 +501,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=3, help="runs per loader and format (default 3)")
     ap.add_argument("--formats", default="mcap,db3,bag,ulog", help="comma-separated subset of mcap,db3,bag,ulog")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out", help="where the logs are cached")
-    ap.add_argument("--markdown", type=Path, default=None, help="also write the result table to this file")
-    add_readme_option(ap)
+    output_options(ap, "also write the result table to this file")
     ap.add_argument("--seed", type=int, default=0, help="seed of the synthetic flight (default 0)")
     ap.add_argument("--regenerate", action="store_true", help="rewrite the cached logs")
     ap.add_argument("--profile", choices=list(SUFFIXES), default=None,

@@ -48,12 +48,9 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import statistics
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -64,7 +61,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
+from benchmarks._common import Provenance, machine_line, median_time, output_options, parser, write_table  # noqa: E402
 from replay.params import Params, load_profile  # noqa: E402
 from replay.scenarios import SCENARIOS, get_scenario  # noqa: E402
 from replay.sim import SimResult, SimSetup, prepare, simulate  # noqa: E402
@@ -72,18 +69,6 @@ from replay.sim import SimResult, SimSetup, prepare, simulate  # noqa: E402
 FloatArray = NDArray[np.float64]
 PACKAGES = ("palletrone_logs", "replay")  # what the benchmark exercises (the code fingerprint covers these)
 README_BLOCK = "bench-replay"
-
-
-def _median_time(fn: Callable[[], Any], repeat: int) -> tuple[float, list[float], Any]:
-    """Median wall time of ``repeat`` calls, all the times, and the last result. The previous result is released
-    before each call, as in a program that runs one simulation after another (its memory can be reused)."""
-    times, out = [], None
-    for _ in range(repeat):
-        out = None
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times), times, out
 
 
 def _inputs(params: Params, scenario: str, seconds: float) -> dict[str, Any]:
@@ -120,7 +105,7 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
     kw = _inputs(params, args.scenario, seconds)
     n = round(seconds * params.loop.rate_hz)
 
-    t_prep, _, setup = _median_time(lambda: prepare(params, seconds, seed=args.seed, **kw), args.repeat)
+    t_prep, _, setup = median_time(lambda: prepare(params, seconds, seed=args.seed, **kw), args.repeat)
     assert isinstance(setup, SimSetup)
     loop: Any = fastsim._closed_loop
     touched = fastsim.log_buffers(n, setup.plant.pose_every)
@@ -131,9 +116,9 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
         buffers = fastsim.log_buffers(n, setup.plant.pose_every) if out is None else out
         loop(*fastsim.kernel_inputs(setup)[0], *buffers)
 
-    t_fresh, _, _ = _median_time(lambda: kernel(None), args.repeat)
-    t_warm, _, _ = _median_time(lambda: kernel(touched), args.repeat)
-    t_sim, sim_times, result = _median_time(
+    t_fresh, _, _ = median_time(lambda: kernel(None), args.repeat)
+    t_warm, _, _ = median_time(lambda: kernel(touched), args.repeat)
+    t_sim, sim_times, result = median_time(
         lambda: simulate(params, seconds, seed=args.seed, engine="numba", **kw), args.repeat
     )
     first_times = []
@@ -144,7 +129,7 @@ def bench_simulator(params: Params, args: argparse.Namespace) -> tuple[list[dict
 
     n_py = round(args.python_seconds * params.loop.rate_hz)
     kw_py = {**kw, "human": kw["human"][:n_py], "external": None if kw["external"] is None else kw["external"][:n_py]}
-    t_py, _, py = _median_time(
+    t_py, _, py = median_time(
         lambda: simulate(params, args.python_seconds, seed=args.seed, engine="python", **kw_py), args.repeat
     )
     nb_short = simulate(params, args.python_seconds, seed=args.seed, engine="numba", **kw_py)
@@ -281,7 +266,7 @@ def per_sample_loop(params: Params, f_imu: FloatArray, gyro: FloatArray, wrench_
     from replay.blocks.allocation import Allocator
     from replay.blocks.dob import RotationalDob, TranslationalDob
     from replay.blocks.wrench import phri_wrench
-    from replay.sim import nominal_applied_wrench
+    from replay.controller import nominal_applied_wrench
 
     tdob, rdob = TranslationalDob.from_params(params), RotationalDob.from_params(params)
     adm = AdmittanceBlock.from_params(params)
@@ -310,8 +295,8 @@ def bench_estimator(params: Params, result: SimResult, args: argparse.Namespace)
     build_s = time.perf_counter() - t0
     n = len(log["imu"])
     # the estimator part: DOBs, Eq. (8), admittance, the applied wrench through the allocation; no comparison
-    t_est, est_times, est_only = _median_time(lambda: estimate(log, params, compare=False), args.repeat)
-    t_full, _, est = _median_time(lambda: estimate(log, params), args.repeat)  # plus the deviation from on-board
+    t_est, est_times, est_only = median_time(lambda: estimate(log, params, compare=False), args.repeat)
+    t_full, _, est = median_time(lambda: estimate(log, params), args.repeat)  # plus the deviation from on-board
 
     m = min(n, round(args.slice_seconds * params.loop.rate_hz))
     imu = log["imu"]
@@ -320,7 +305,7 @@ def bench_estimator(params: Params, result: SimResult, args: argparse.Namespace)
     wrench_cmd = log["wrench_cmd"].columns("fx", "fy", "fz", "tx", "ty", "tz")[:m]
     yaw = _held_yaw(log, t_ns)
     origin = np.asarray(log["reference"].columns("x", "y", "z", "yaw")[0], dtype=float)
-    t_loop, _, looped = _median_time(lambda: per_sample_loop(params, f_imu, gyro, wrench_cmd, yaw, origin), args.repeat)
+    t_loop, _, looped = median_time(lambda: per_sample_loop(params, f_imu, gyro, wrench_cmd, yaw, origin), args.repeat)
     table = est_only.table[list(COLUMNS[1:])].to_numpy()[:m]
     dev = float(np.max(np.abs(looped - table)) / max(1.0, float(np.max(np.abs(table)))))
     loop_scaled = t_loop * n / m
@@ -354,14 +339,9 @@ def title(args: argparse.Namespace, prov: Provenance) -> str:
         "",
         prov.line(),
         "",
-        f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
-        f"{_load():.2f}.",
+        f"{machine_line()}.",
         "",
     ])
-
-
-def _load() -> float:
-    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
 
 
 def markdown(args: argparse.Namespace, sim: list[dict[str, Any]], sim_info: dict[str, Any],
@@ -409,7 +389,7 @@ def markdown(args: argparse.Namespace, sim: list[dict[str, Any]], sim_info: dict
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--minutes", type=float, default=10.0, help="length of the long run (default 10)")
     ap.add_argument("--python-seconds", type=float, default=2.0, help="length of the Python reference run (2)")
     ap.add_argument("--slice-seconds", type=float, default=10.0, help="samples of the per-sample estimator loop (10)")
@@ -418,8 +398,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--fresh-processes", type=int, default=5,
                     help="new processes timing a first simulate() call each (5; 0 skips)")  # fmt: skip
-    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    add_readme_option(ap)
+    output_options(ap)
     ap.add_argument("--baseline-tree", type=Path, metavar="PATH",
                     help="also measure (c) importing this checkout's code (e.g. a worktree of an older commit)")
     ap.add_argument("--cli-runs", type=int, default=1, help="runs of the simulate command per tree in (c) (1)")
@@ -444,12 +423,7 @@ def main(argv: list[str] | None = None) -> int:
     mem_lines, peak = bench_memory(args)
     prov.finish()
     text = title(args, prov) + text + "\n".join(mem_lines) + "\n"
-    print(text)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text, encoding="utf-8")
-    if args.readme is not None:
-        write_readme(args.readme, README_BLOCK, text)
+    write_table(text, args, README_BLOCK)
     if peak > args.max_rss_mib:
         print(f"FAIL: palletrone-replay simulate of {args.minutes:g} min peaked at {peak:.0f} MiB RSS (median of "
               f"{args.cli_runs}), over the bound of {args.max_rss_mib:g} MiB", file=sys.stderr)

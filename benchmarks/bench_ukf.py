@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
-import platform
 import statistics
 import sys
 import time
@@ -44,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
+from benchmarks._common import Provenance, machine_line, output_options, parser, write_table  # noqa: E402
 from ident.estimators import ukf  # noqa: E402
 from ident.estimators.base import FlightInputs  # noqa: E402
 from palletrone_logs import load  # noqa: E402
@@ -357,7 +355,6 @@ def _mark(ok: bool) -> str:
 
 
 def markdown(args: argparse.Namespace, results: list[dict[str, Any]], prov: Provenance) -> str:
-    load_avg = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     log = args.log.resolve()
     log_name = log.relative_to(ROOT) if log.is_relative_to(ROOT) else log
     tiling = (f"tiled to {args.samples:,} IMU samples" if args.samples > 0 else "as it is")
@@ -366,9 +363,8 @@ def markdown(args: argparse.Namespace, results: list[dict[str, Any]], prov: Prov
         "",
         prov.line(),
         "",
-        f"Python {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, load average at the end "
-        f"{load_avg:.2f}. Before: the loop of commit {BEFORE} (kept in this file); after: `ukf.run_numba`; run "
-        "alternately in this process.",
+        f"{machine_line()}. Before: the loop of commit {BEFORE} (kept in this file); after: `ukf.run_numba`; "
+        "run alternately in this process.",
         "",
         "| estimator | states | samples | before µs/sample | after µs/sample | speed-up | CPU µs/sample before / "
         "after | max dev. real flight (own rounding floor) | max dev. tiled (own rounding floor) | compile/load s |",
@@ -390,15 +386,14 @@ def markdown(args: argparse.Namespace, results: list[dict[str, Any]], prov: Prov
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawTextHelpFormatter)
+    ap = parser(__doc__)
     ap.add_argument("--log", type=Path, default=ROOT / "sample_logs" / "exp3-cargo.mcap", help="the flight")
     ap.add_argument("--profile", default="paper", help="parameter profile (paper)")
     ap.add_argument("--samples", type=int, default=600_000,
                     help="tile the flight to this many IMU samples for the timing (600000; 0: as it is)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each, median shown (3)")
     ap.add_argument("--variants", default="ukf,ukf-dm", help="ukf (18 states) and/or ukf-dm (19, with Δm)")
-    ap.add_argument("--markdown", type=Path, help="also write the table to this file")
-    add_readme_option(ap)
+    output_options(ap)
     argv = sys.argv[1:] if argv is None else list(argv)
     args = ap.parse_args(argv)
     prov = Provenance.start(__file__, argv, PACKAGES)
@@ -411,12 +406,7 @@ def main(argv: list[str] | None = None) -> int:
         results.append(measure(name, ukf.setup(inp, augmented=name == "ukf-dm"), args.samples, args.repeat))
     prov.finish()
     text = markdown(args, results, prov)
-    print(text)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text, encoding="utf-8")
-    if args.readme is not None:
-        write_readme(args.readme, README_BLOCK, text)
+    write_table(text, args, README_BLOCK)
     ok = all(r["speedup"] >= TARGET_SPEEDUP and r["dev_real"] <= TARGET_DEV for r in results)
     return 0 if ok else 1
 

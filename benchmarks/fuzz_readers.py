@@ -2,7 +2,7 @@
 
 What is run
 -----------
-The seed files of :func:`tests.fuzz.harness.build_seeds` (ROS 2 MCAP plain/zstd/lz4/without index, ROS 1 MCAP,
+The seed files of :func:`tests.fuzz.harness.seeds.build_seeds` (ROS 2 MCAP plain/zstd/lz4/without index, ROS 1 MCAP,
 JSON MCAP, rosbag2 sqlite3, ROS 1 bags plain/bz2/lz4, the long CSV and Parquet tables, three real lab bags, and four
 decompression bombs of ``--bomb-mib`` MiB), and ``--cases`` seeded mutations of them (truncation, bit/byte flips,
 zeroed runs, absurd length/offset/count fields found by format-aware walkers, chunk size claims, splices, wrong
@@ -34,7 +34,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._common import Provenance, add_readme_option, write_readme  # noqa: E402
+from benchmarks._common import Provenance, output_options, write_readme  # noqa: E402
 from tests.fuzz import harness as h  # noqa: E402
 
 PACKAGES = ("palletrone_logs",)  # the readers (the code fingerprint covers these)
@@ -74,8 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--as-headroom-mib", type=int, default=2048, help="address space a child may add (RLIMIT_AS)")
     ap.add_argument("--bomb-mib", type=int, default=128, help="real uncompressed size of the bomb seeds")
     ap.add_argument("--out-dir", type=Path, default=ROOT / "benchmarks" / "out" / "fuzz")
-    ap.add_argument("--markdown", type=Path, help="write the figures table here")
-    add_readme_option(ap)
+    output_options(ap, "write the figures table here")
     ap.add_argument("--json", type=Path, help="write figures, error classes and failures here")
     ap.add_argument("--only", type=int, help="run case ONLY in this process and show its outcome")
     argv = sys.argv[1:] if argv is None else list(argv)

@@ -96,7 +96,7 @@ def flight_paths(logs: Sequence[str], warnings: list[str]) -> list[Path]:
         return [default_flight()]
     if len(logs) == 1 and not (Path(logs[0]).is_dir() and not (Path(logs[0]) / "metadata.yaml").is_file()):
         return [Path(logs[0])]
-    from ident.batch import find_logs
+    from palletrone_logs.discover import find_logs
 
     found = find_logs(logs, warnings=warnings)
     if not found:

@@ -20,7 +20,6 @@ logged at :data:`BEST_RATE_HZ` (it has nothing above its ≤ 10 Hz cut-off).
 
 from __future__ import annotations
 
-import importlib
 import threading
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future
@@ -31,6 +30,9 @@ import numpy as np
 import pandas as pd
 from numpy.typing import NDArray
 
+from ident.best import BEST_ESTIMATOR, best_estimate, best_label
+from ident.compare import compare_flight
+from ident.estimators.postflight import keep_human_only, release_estimates, release_residual
 from palletrone_logs import FlightLog
 from palletrone_logs.errors import PalletroneError
 from palletrone_logs.memory import release_free_memory
@@ -183,12 +185,9 @@ def truth_series(log: FlightLog) -> EstimatorSeries | None:
 
 
 def _compare_flight() -> Any:
-    """``ident.compare.compare_flight`` when that module and function exist, else ``None``."""
-    try:
-        module = importlib.import_module("ident.compare")
-    except ImportError:
-        return None
-    return getattr(module, "compare_flight", None)
+    """The comparison the review runs: ``ident.compare.compare_flight`` (a function, so that a test can stand in
+    another, or none)."""
+    return compare_flight
 
 
 def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, est: EstimateResult, *,
@@ -213,6 +212,10 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
     accepted = inspect.signature(fn).parameters
     kwargs = {k: v for k, v in (("quality_checked", True), ("keep_outputs", False),
                                 ("estimators", REVIEW_ESTIMATORS), ("what_if", False)) if k in accepted}
+    notes: list[str] = []
+    # the best post-flight estimate taken first (thinned), so that the comparison holds only its human wrench
+    best = best_of(flight, {}, notes, strict)
+    keep_human_only(flight, BEST_ESTIMATOR)
     try:
         result = fn(flight, None, **kwargs)
         report = dict(result.report)
@@ -232,8 +235,7 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
                           [f"estimator comparison failed ({err}): DOB replay only"])
     first = {"dob": series.pop("dob")} if "dob" in series else {"dob": dob_series(est)}  # the paper's DOB first
     series = {**first, **series}
-    notes: list[str] = []
-    best = best_of(flight, series, notes, strict)
+    series.pop(BEST_ESTIMATOR, None)  # shown as the best, not twice
     release_free_memory()
     return Estimators(series, truth_series(log), report, "ident.compare.compare_flight", notes, best=best)
 
@@ -243,10 +245,6 @@ def best_of(flight: FlightAnalysis, series: dict[str, EstimatorSeries], notes: l
     """The best post-flight estimate of ``flight`` (:func:`ident.best.best_estimate`, computed once per flight: the
     identification's and the comparison's), thinned to :data:`BEST_RATE_HZ`; its series is taken out of ``series``
     (shown as the best, not twice). ``None`` (with a note) when it cannot be computed."""
-    try:
-        from ident.best import BEST_ESTIMATOR, best_estimate, best_label
-    except ImportError:
-        return None
     series.pop(BEST_ESTIMATOR, None)
     try:
         out = best_estimate(flight)
@@ -256,9 +254,11 @@ def best_of(flight: FlightAnalysis, series: dict[str, EstimatorSeries], notes: l
         notes.append(f"no best post-flight estimate: {err}")
         return None
     k = max(1, int(np.floor(flight.clock.rate_hz / BEST_RATE_HZ)))
-    t = np.asarray(out.t_ns[::k])
-    return BestEstimate(BEST_ESTIMATOR, best_label(BEST_ESTIMATOR), EstimatorSeries(t, np.asarray(out.human[::k])),
-                        EstimatorSeries(t, np.asarray(out.wrench[::k])))
+    t = np.ascontiguousarray(out.t_ns[::k])
+    # copies, not strided views: the full-rate estimate is then free to go (ident.estimators.release_estimates)
+    return BestEstimate(BEST_ESTIMATOR, best_label(BEST_ESTIMATOR),
+                        EstimatorSeries(t, np.ascontiguousarray(out.human[::k])),
+                        EstimatorSeries(t, np.ascontiguousarray(out.wrench[::k])))
 
 
 def compute_identification(log: FlightLog | FlightAnalysis, params: Params | None) -> Identification:
@@ -349,7 +349,12 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
 
         def comparison() -> Estimators:
             identified.wait()  # not beside the identification: both at their largest at once (issue 12's peak)
-            return compute_estimators(flight, None, dob_est, compare=compare, strict=strict)
+            out = compute_estimators(flight, None, dob_est, compare=compare, strict=strict)
+            # what is shown is taken (the estimators' human wrenches, the best thinned): the full-rate estimates
+            # and their inputs go (issue 12's peak: the review logs beside this)
+            release_estimates(flight)
+            release_free_memory()
+            return out
 
         ests = in_background(comparison)
     done()
@@ -365,6 +370,7 @@ def prepare(log: FlightLog, params: Params, *, compare: bool = True, identificat
     elif identification:
         try:
             ident = compute_identification(flight, None)
+            release_residual(flight)  # the identification and the best estimate are done with it
         except Exception as err:  # a failure of one analysis must not lose the rest of the review
             if strict:
                 raise

@@ -1,58 +1,6 @@
-"""Logging a review to a Rerun recording: whole columns with ``send_columns``, never row by row.
-
-Timelines: ``flight_time`` (a duration: ns since the first sample of any stream of the log, or since the
-``--align`` instant, :mod:`dashboards.flights`) and ``log_time`` (the
-log's own clock as a wall-clock timestamp, ns since the Unix epoch). Every time-varying entity is on both.
-Static data (names, colours, the vehicle's geometry, documents, images) is logged once, static.
-
-Entity tree (``ROOT`` is ``/`` or, from the Rerun importer, ``/<--entity-path-prefix>``)::
-
-    summary                              TextDocument: the terminal summary (streams, masses, estimators, warnings)
-    signals/<stream>/<group>             Scalars: every canonical stream at its own rate, one entity per channel group
-      imu/accel  imu/gyro                  m/s² (specific force), rad/s; body FRD
-      pose/position                        m, world NED
-      pose/quaternion                      qw qx qy qz, body → world
-      pose/roll_pitch  pose/yaw            deg, Z-Y-X Euler angles from the quaternion (derived)
-      velocity/velocity                    m/s, world NED
-      actuators/thrust  actuators/servo    N, rad (measured); actuators/servo_cmd rad; actuators/pwm µs
-      actuators/saturated                  number of actuators at a limit (derived: thrust or servo limit)
-      actuators/limits/thrust  .../servo   the profile's limits (two samples each, flight start and end)
-      wrench_cmd/force  wrench_cmd/torque  N, N·m, body FRD (also wrench_cmd_raw/…)
-      onboard_estimate/dob_force  …/dob_torque  …/human   N, N·m, body FRD
-      reference/position  reference/yaw    m world NED, rad
-      human_wrench_truth/force  …/torque   N at the handle, N·m about the CoM, body FRD
-      external_wrench_truth/force …/torque  N, N·m about the CoM, body FRD: what is not the human's (simulation)
-      mass_truth/mass  battery/voltage     kg, V
-    estimators/<fx|fy|fz|tz>/<name>      Scalars: each estimator's human wrench (N, N·m, body FRD); …/truth if logged
-    estimators/<fx|fy|fz|tz>/best        Scalars: the best post-flight estimate of it ("post-flight best (zero-phase)",
-                                           ident.best; at most 100 Hz: it is low-passed at <= 10 Hz)
-    estimators/external/best/force  …/torque   Scalars: its external wrench [E_f, E_t] (N, N·m about the CoM, body FRD;
-                                           the cargo is in the identified mass, not in it)
-    estimators/replayed_reference        Scalars: the admittance reference replayed from the DOB (m, world NED)
-    log/parameters                       TextDocument: the log's own parameters (PX4 ULog: values at the start, the
-                                           changes); log/parameter_changes TextLog (each change at its time);
-                                           log/dropouts TextLog (the logger's dropouts, WARN)
-    ident/mass/segments                  Scalars: identified mass per segment (a step: each segment's start and end)
-    ident/mass/<route>                   Scalars: the same per route (force_balance, dob_bias, vertical_ls)
-    ident/mass/recursive                 Scalars: recursive least-squares mass (forgetting, IMU stamps), kg
-    ident/mass/per_sample                Scalars: 50 ms means of the per-sample mass, kg
-    ident/inertia                        TextDocument: diag(J) per segment with its identifiability
-    ident/frf                            EncodedImage: Bode plot, empirical H1 beside A_h (Eq. 10) and Ā_h (Eq. 11)
-    events/log                           TextLog: cargo events and disturbances at their start (ident.events)
-    events/contacts  events/disturbances Scalars: 1 over each span, 0 elsewhere (the same timeline as ident/compare)
-    world                                ViewCoordinates NED (static)
-      world/axes                           Arrows3D: N, E, D unit axes (static)
-      world/trajectory/actual              LineStrips3D: the pose's path (static)
-      world/trajectory/reference           LineStrips3D: the reference path (static)
-      world/vehicle                        Transform3D: the pose (body FRD → world NED)
-        body  arms  handle                   Boxes3D / LineStrips3D, static; the handle at ᴮp_h
-        cargo                                Boxes3D while cargo is on board (from mass_truth, else the mass segments)
-        human_force/truth  …/estimate        Arrows3D at the handle: the human force (truth, DOB Eq. 8)
-        rotor_<i>                            Transform3D: rotor i at its arm, tilted by its servo angle
-          disc  thrust                         Ellipsoids3D (static), Arrows3D (the thrust; red when saturated)
-
-The 3D scene's time-varying parts are thinned to at most :data:`SCENE_RATE_HZ`; every signal keeps its full rate.
-"""
+"""Logging a review to a Rerun recording: whole columns with ``send_columns``, never row by row. The timelines, the
+entity tree and the palettes are :mod:`dashboards.entities`; the 3D scene is :mod:`dashboards.scene`;
+:func:`log_review` logs the whole review (signals, identification, events, scene, estimators, summary)."""
 
 from __future__ import annotations
 
@@ -60,7 +8,6 @@ import io
 import weakref
 from collections.abc import Callable, Sequence
 from concurrent.futures import Future
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -70,92 +17,36 @@ from numpy.typing import NDArray
 from palletrone_logs import FlightLog
 from palletrone_logs.memory import release_free_memory
 from palletrone_logs.model import Stream
-from replay.rotations import euler_from_matrix, matrix_from_quat
 
 from .data import CHANNELS, EstimatorSeries, ReviewData, in_background
+from .entities import (
+    ESTIMATOR_COLORS,
+    FLIGHT_TIME,
+    GROUP_NAMES,
+    LOG_TIME,
+    MASS_COLORS,
+    PALETTE,
+    ROUTE_COLORS,
+    SCENE_RATE_HZ,
+    Clock,
+    Paths,
+    colors,
+    euler_deg,
+    normalise_root,
+    saturation,
+    servo_colors,
+)
+from .scene import log_scene
+
+__all__ = [  # the vocabulary re-exported for older importers (it lives in dashboards.entities)
+    "ESTIMATOR_COLORS", "FLIGHT_TIME", "GROUP_NAMES", "LOG_TIME", "PALETTE", "SCENE_RATE_HZ", "Clock", "Paths",
+    "colors", "euler_deg", "frf_png", "group_view", "inertia_markdown", "log_estimators", "log_events",
+    "log_identification", "log_parameters", "log_review", "log_stream", "normalise_root", "saturation", "scalars",
+    "sent",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-FLIGHT_TIME = "flight_time"
-LOG_TIME = "log_time"
-SCENE_RATE_HZ = 50.0
-
-# entity name of each channel group of each canonical stream, in the schema's group order
-GROUP_NAMES: dict[str, tuple[str, ...]] = {
-    "imu": ("accel", "gyro"),
-    "pose": ("position", "quaternion"),
-    "velocity": ("velocity",),
-    "actuators": ("thrust", "servo", "servo_cmd", "pwm"),
-    "wrench_cmd": ("force", "torque"),
-    "wrench_cmd_raw": ("force", "torque"),
-    "onboard_estimate": ("dob_force", "dob_torque", "human"),
-    "reference": ("position", "yaw"),
-    "human_wrench_truth": ("force", "torque"),
-    "external_wrench_truth": ("force", "torque"),
-    "mass_truth": ("mass",),
-    "battery": ("voltage",),
-}
-PALETTE = [(231, 76, 60), (39, 174, 96), (52, 120, 219), (243, 156, 18), (155, 89, 182), (26, 188, 156),
-           (127, 140, 141), (211, 84, 0)]
-ESTIMATOR_COLORS = {"truth": (240, 240, 240), "dob": (231, 76, 60), "kf": (52, 120, 219), "ukf": (39, 174, 96),
-                    "momentum": (243, 156, 18), "best": (155, 89, 182)}
-
-
-@dataclass(frozen=True)
-class Clock:
-    """The two timelines of a review. ``t0_ns``: the log's first sample (``flight_time`` zero), ns.
-
-    :meth:`piece` keeps the columns of the pieces of the last few stamp arrays it was given: the channel groups of
-    one stream, the streams of one control loop (which share their stamps, :func:`palletrone_logs.readers.share_stamps`)
-    and every estimator of the comparison (one time base) are sent with the same columns, made once."""
-
-    t0_ns: int
-    _memo: dict[tuple[int, int, int], tuple[IntArray, list[rr.TimeColumn]]] = field(
-        default_factory=dict, compare=False, repr=False)
-
-    MEMO_ARRAYS = 3  # stamp arrays remembered (each as its pieces' columns: ~16 bytes per sample)
-
-    def indexes(self, t_ns: IntArray) -> list[rr.TimeColumn]:
-        """``flight_time`` (duration) and ``log_time`` (timestamp) columns for stamps ``t_ns`` (N,) int64 ns."""
-        t = np.asarray(t_ns, dtype=np.int64)
-        return [rr.TimeColumn(FLIGHT_TIME, duration=(t - self.t0_ns).astype("timedelta64[ns]")),
-                rr.TimeColumn(LOG_TIME, timestamp=t.astype("datetime64[ns]"))]
-
-    def piece(self, t_ns: IntArray, a: int, b: int) -> list[rr.TimeColumn]:
-        """:meth:`indexes` of ``t_ns[a:b]``, made once per stamp array (the same object, or a read-only array equal
-        to one seen: streams are immutable) and piece."""
-        t = np.asarray(t_ns, dtype=np.int64)
-        key = (id(t), a, b)
-        hit = self._memo.get(key)
-        if hit is not None and hit[0] is t:
-            return hit[1]
-        arrays = list(dict.fromkeys(id(v[0]) for v in self._memo.values()))
-        if id(t) not in arrays and len(arrays) >= self.MEMO_ARRAYS:  # forget the oldest array's pieces
-            for k in [k for k in self._memo if k[0] == arrays[0]]:
-                del self._memo[k]
-        cols = self.indexes(t[a:b])
-        self._memo[key] = (t, cols)
-        return cols
-
-
-@dataclass(frozen=True)
-class Paths:
-    """Entity paths under ``root`` (``""`` for ``/``; ``"/flight"`` puts everything under ``/flight``)."""
-
-    root: str = ""
-
-    def __call__(self, *parts: str) -> str:
-        return "/".join([self.root.rstrip("/"), *parts]) if parts else (self.root or "/")
-
-
-def normalise_root(prefix: str | None) -> str:
-    """``--entity-path-prefix`` → a root such as ``/flight`` (``""`` for none)."""
-    p = (prefix or "").strip().strip("/")
-    return f"/{p}" if p else ""
-
-
-def colors(n: int) -> list[tuple[int, int, int]]:
-    return [PALETTE[i % len(PALETTE)] for i in range(n)]
 
 
 SEND_ROWS = 1 << 16
@@ -197,15 +88,6 @@ def scalars(rec: rr.RecordingStream, clock: Clock, path: str, t_ns: IntArray, va
     return len(t)
 
 
-def euler_deg(q_wxyz: FloatArray) -> FloatArray:
-    """Roll, pitch, yaw (N, 3) deg (Z-Y-X) from quaternions (N, 4) ``qw qx qy qz`` body → world."""
-    q = np.asarray(q_wxyz, dtype=float)
-    n = np.linalg.norm(q, axis=1, keepdims=True)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        q = q / n
-    return np.asarray(np.degrees(euler_from_matrix(matrix_from_quat(q))), dtype=float)
-
-
 def group_view(s: Stream, group: Sequence[str]) -> FloatArray:
     """Channels ``group`` of ``s`` as (N, k): a read-only view of the stream's data where they are adjacent columns in
     that order (a whole channel group: no copy of the flight), else a copy (:meth:`Stream.columns`)."""
@@ -227,7 +109,7 @@ def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, p
             continue
         path = paths("signals", s.name, gname)
         names = [f"ref {c}" if s.name == "reference" else c for c in group]
-        scalars(rec, clock, path, t, group_view(s, group), names)
+        scalars(rec, clock, path, t, group_view(s, group), names, _group_colors(s.name, gname, len(group)))
         out.append(path)
     if s.name == "pose" and s.has("qw"):
         e = euler_deg(s.columns("qw", "qx", "qy", "qz"))
@@ -236,8 +118,9 @@ def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, p
         out += [paths("signals", "pose", "roll_pitch"), paths("signals", "pose", "yaw")]
     if s.name == "actuators" and s.has("thrust_1", "servo_1") and len(s):
         rot = params.vehicle.rotors
-        thrust = s.columns(*(f"thrust_{i}" for i in range(1, 5)))
-        servo = s.columns(*(f"servo_{i}" for i in range(1, 5)))
+        # views of the stream where the channels are adjacent (no (N, 4) copies beside the comparison: issue 12)
+        thrust = group_view(s, [f"thrust_{i}" for i in range(1, 5)])
+        servo = group_view(s, [f"servo_{i}" for i in range(1, 5)])
         sat = saturation(thrust, servo, rot)
         scalars(rec, clock, paths("signals", "actuators", "saturated"), t, sat.sum(axis=1).astype(float),
                 ["actuators at a limit"], [(231, 76, 60)])
@@ -251,12 +134,17 @@ def log_stream(rec: rr.RecordingStream, clock: Clock, paths: Paths, s: Stream, p
     return out
 
 
-def saturation(thrust: FloatArray, servo: FloatArray, rot: Any, tol: float = 1e-3) -> NDArray[np.bool_]:
-    """(N, 8) bool: thrust (N, 4) N at or beyond its limits, servo angle (N, 4) rad at or beyond ±servo_limit."""
-    span = max(rot.thrust_max - rot.thrust_min, 1e-9)
-    ts = (thrust >= rot.thrust_max - tol * span) | (thrust <= rot.thrust_min + tol * span)
-    ss = np.abs(servo) >= rot.servo_limit * (1 - tol)
-    return np.asarray(np.hstack([ts, ss]), dtype=bool)
+def _group_colors(stream: str, group: str, n: int) -> list[tuple[int, int, int]] | None:
+    """The colours of one channel group where they are not :func:`colors`: the measured servo angles a lighter tint
+    of their commanded one's hue (:func:`dashboards.entities.servo_colors`), the truth mass in the truth grey."""
+    measured, commanded = servo_colors(n)
+    if stream == "actuators" and group == "servo":
+        return measured
+    if stream == "actuators" and group == "servo_cmd":
+        return commanded
+    if stream == "mass_truth":
+        return [MASS_COLORS["truth"]] * n
+    return None
 
 
 def log_estimators(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: ReviewData) -> dict[str, int]:
@@ -321,17 +209,17 @@ def log_identification(rec: rr.RecordingStream, clock: Clock, paths: Paths, data
     t0 = int(idn.rls_t_ns[0]) if len(idn.rls_t_ns) else clock.t0_ns  # report times are s from the first IMU sample
     t, v = _steps(t0, rep.get("mass_segments", []))
     counts[paths("ident", "mass", "segments")] = scalars(rec, clock, paths("ident", "mass", "segments"), t, v,
-                                                         ["identified mass"], [(240, 240, 240)])
+                                                         ["identified mass"], [MASS_COLORS["segments"]])
     for k, (route, segs) in enumerate(rep.get("mass_methods", {}).items()):
         t, v = _steps(t0, segs)
         counts[paths("ident", "mass", route)] = scalars(rec, clock, paths("ident", "mass", route), t, v,
-                                                        [route], [PALETTE[(k + 2) % len(PALETTE)]])
+                                                        [route], [ROUTE_COLORS[k % len(ROUTE_COLORS)]])
     counts[paths("ident", "mass", "recursive")] = scalars(rec, clock, paths("ident", "mass", "recursive"),
                                                           idn.rls_t_ns, idn.rls_kg, ["recursive (RLS)"],
-                                                          [(231, 76, 60)])
+                                                          [MASS_COLORS["recursive"]])
     counts[paths("ident", "mass", "per_sample")] = scalars(rec, clock, paths("ident", "mass", "per_sample"),
                                                            idn.bins_t_ns, idn.bins_kg, ["per-sample (50 ms bins)"],
-                                                           [(127, 140, 141)])
+                                                           [MASS_COLORS["per_sample"]])
     rec.log(paths("ident", "inertia"), rr.TextDocument(inertia_markdown(rep), media_type="text/markdown"),
             static=True)
     png = frf_plot.result() if frf_plot is not None else frf_png(rep.get("frf"))
@@ -346,7 +234,7 @@ def log_parameters(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Re
     value it was changed to during the flight, with its flight time), ``log/parameter_changes`` (TextLog: one line
     per change, at its time) and ``log/dropouts`` (TextLog, WARN: the logger's dropouts, at their time). Nothing for
     other logs."""
-    from palletrone_logs.ulog import ulog_metadata
+    from palletrone_logs.ulog_meta import ulog_metadata
 
     um = ulog_metadata(data.log.metadata)
     counts: dict[str, int] = {}
@@ -484,8 +372,6 @@ def log_review(rec: rr.RecordingStream, data: ReviewData, *, root: str = "",
     ``flight_zero_ns``: the log-clock instant that is ``flight_time`` zero (default: the log's first sample; the
     multi-flight review's ``--align``, :mod:`dashboards.flights`); ``log_time`` is the log's own clock either way.
     Returns the number of samples sent per time-series entity (the scene's entities included)."""
-    from .scene import log_scene
-
     log: FlightLog = data.log
     t0 = log.t_start_ns or 0
     clock = Clock(t0 if flight_zero_ns is None else flight_zero_ns)

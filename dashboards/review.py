@@ -1,6 +1,6 @@
 """The review pipeline as importable functions: load a flight, compute what it shows (:mod:`dashboards.data`), log it
-(:mod:`dashboards.record`, entity tree there) with its default blueprint (:mod:`dashboards.blueprints`) to an ``.rrd``
-file, a running viewer, or stdout (the Rerun importer).
+(:mod:`dashboards.record`; entity tree: :mod:`dashboards.entities`) with its default blueprint
+(:mod:`dashboards.blueprints`) to an ``.rrd`` file, a running viewer, or stdout (the Rerun importer).
 
 >>> from dashboards.review import review_file
 >>> result = review_file("flight.mcap", "review.rrd")     # doctest: +SKIP
@@ -18,12 +18,13 @@ from typing import Any
 import rerun as rr
 
 from palletrone_logs import FlightLog, OutputError, load
-from palletrone_logs.writers import atomic_path
+from palletrone_logs.atomic import atomic_path
 from replay.params import Params
 
 from .blueprints import blueprint, blueprint_name
 from .data import ReviewData, prepare
-from .record import log_review, normalise_root
+from .entities import normalise_root
+from .record import log_review
 from .summary import summary_markdown, summary_text
 
 APPLICATION_ID = "palletrone-review"
@@ -96,7 +97,7 @@ def _space_left(target: Path) -> str:
 
 def has_parameters(data: ReviewData) -> bool:
     """Whether the log stores its own parameters (PX4 ULog), shown by the Identification tab."""
-    from palletrone_logs.ulog import ulog_metadata
+    from palletrone_logs.ulog_meta import ulog_metadata
 
     return ulog_metadata(data.log.metadata) is not None
 

@@ -1,4 +1,4 @@
-"""The 3D scene of a review (entity tree: see :mod:`dashboards.record`): world NED frame, actual and reference paths,
+"""The 3D scene of a review (entity tree: see :mod:`dashboards.entities`): world NED frame, actual and reference paths,
 the vehicle body with its handle at ᴮp_h, the four rotors tilted by their servo angles with their thrust arrows, the
 human force at the handle, and the cargo box while cargo is on board.
 
@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from replay.blocks.allocation import Allocator
 
 from .data import truth_series
-from .record import SCENE_RATE_HZ, Clock, Paths, saturation
+from .entities import SCENE_RATE_HZ, TRUTH_COLOR, Clock, Paths, saturation
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -30,6 +30,8 @@ PROP_RADIUS = 0.197  # m, a 15.5" propeller
 THRUST_SCALE = 0.01  # m of arrow per N of thrust
 HUMAN_SCALE = 0.02  # m of arrow per N of human force
 MAX_PATH_POINTS = 20_000
+ACTUAL_RGB = (52, 120, 219)  # the pose's path
+REFERENCE_RGB = (39, 174, 96)  # the reference path
 
 
 def thin(t_ns: IntArray, rate_hz: float = SCENE_RATE_HZ) -> NDArray[np.intp]:
@@ -126,6 +128,18 @@ def cargo_intervals(data: Any) -> list[tuple[int, bool, float]]:
     return out
 
 
+def _label_path(rec: rr.RecordingStream, path: str, points: FloatArray, at: float, label: str,
+                color: tuple[int, int, int]) -> None:
+    """A path's name at the point a fraction ``at`` of the way along it (static): the actual and the reference paths
+    nearly coincide, so their names go at different places along them (on the strips, Rerun puts both at the same
+    place, one over the other)."""
+    finite = points[np.isfinite(points).all(axis=1)]
+    if not len(finite):
+        return
+    p = finite[min(len(finite) - 1, int(at * len(finite)))]
+    rec.log(path, rr.Points3D([p], radii=0.03, colors=[color], labels=[label], show_labels=True), static=True)
+
+
 def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) -> dict[str, int]:
     """The whole 3D scene; returns samples per time-varying entity."""
     log, params = data.log, data.params
@@ -136,8 +150,9 @@ def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) ->
         p = log["pose"]
         pos = p.columns("x", "y", "z")
         step = max(1, len(pos) // MAX_PATH_POINTS)
-        rec.log(paths("world", "trajectory", "actual"), rr.LineStrips3D([pos[::step]], colors=[(52, 152, 219)],
-                                                                         radii=0.01, labels=["actual"]), static=True)
+        rec.log(paths("world", "trajectory", "actual"), rr.LineStrips3D([pos[::step]], colors=[ACTUAL_RGB],
+                                                                         radii=0.01), static=True)
+        _label_path(rec, paths("world", "trajectory", "actual", "label"), pos, 1 / 3, "actual", ACTUAL_RGB)
         k = thin(np.asarray(p.t_ns))
         rec.send_columns(v, indexes=clock.indexes(np.asarray(p.t_ns)[k]),
                          columns=rr.Transform3D.columns(translation=pos[k],
@@ -151,8 +166,8 @@ def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) ->
     if ref is not None and len(ref):
         step = max(1, len(ref) // MAX_PATH_POINTS)
         rec.log(paths("world", "trajectory", "reference"),
-                rr.LineStrips3D([ref[::step]], colors=[(46, 204, 113)], radii=0.006, labels=["reference"]),
-                static=True)
+                rr.LineStrips3D([ref[::step]], colors=[REFERENCE_RGB], radii=0.006), static=True)
+        _label_path(rec, paths("world", "trajectory", "reference", "label"), ref, 2 / 3, "reference", REFERENCE_RGB)
     cmd = _rotor_commands(data)
     if cmd is not None:
         t, thrust, servo, _src = cmd  # already thinned
@@ -176,7 +191,7 @@ def log_scene(rec: rr.RecordingStream, clock: Clock, paths: Paths, data: Any) ->
     forces: list[tuple[str, IntArray, FloatArray, tuple[int, int, int]]] = []
     tr = truth_series(data.log)  # the log's own truth: the scene need not wait for the comparison
     if tr is not None:
-        forces.append(("truth", tr.t_ns, tr.values[:, :3], (240, 240, 240)))
+        forces.append(("truth", tr.t_ns, tr.values[:, :3], TRUTH_COLOR))
     if data.estimate is not None:
         tab = data.estimate.table
         forces.append(("estimate", tab["t_ns"].to_numpy(dtype=np.int64),

@@ -13,7 +13,7 @@ import numpy as np
 
 from palletrone_logs.quality import rate_hz
 from palletrone_logs.schema import STREAMS
-from palletrone_logs.ulog import ulog_metadata
+from palletrone_logs.ulog_meta import ulog_metadata
 
 from .data import CHANNELS, ReviewData, comparison_rows
 

@@ -33,7 +33,7 @@ from pathlib import Path
 from types import FrameType
 from urllib.parse import quote
 
-from palletrone_logs.writers import atomic_path
+from palletrone_logs.atomic import atomic_path
 
 from .errors import ViewerError
 
@@ -328,21 +328,79 @@ def looks_blank(png: bytes | Path) -> bool:
     return bool(float(img[..., :3].std()) < 0.03)
 
 
-def screenshot(rrd: Path, out_png: Path, *, window: tuple[int, int] = (1600, 900), settle_s: float = 3.0,
+def shows_recording(png: bytes | Path) -> bool:
+    """True once the web viewer shows a recording opened with the review's blueprint: its time panel (collapsed, the
+    timeline's bar along the bottom of the page) is drawn. Before that the page is the loading screen or Rerun's
+    welcome page, whose bottom is one flat colour (the welcome page is otherwise full of text: on a busy machine it
+    stayed the same picture for seconds, and was captured as the review)."""
+    import io
+
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(io.BytesIO(png) if isinstance(png, bytes) else png, format="png")
+    h, w = img.shape[:2]
+    strip = img[int(0.965 * h):int(0.995 * h), int(0.2 * w):int(0.85 * w), :3]
+    return bool(float(strip.std()) > 0.1)
+
+
+def screenshot(rrd: Path, out_png: Path, *, window: tuple[int, int] = (1600, 900), settle_s: float = 2.0,
                timeout: float = 240.0) -> Path:
     """A PNG of the review as a person sees it in the web viewer (``rrd``'s default blueprint), via headless
     Chromium; written under a temporary name and renamed when complete.
 
     Chromium is driven over its DevTools protocol (``Page.captureScreenshot``, through tornado's websocket client):
-    the page is captured every second until the viewer has drawn (the loading screen is one flat colour), then every
-    ``settle_s`` until two captures are the same picture (the recording has finished streaming in).
-    (``--screenshot`` with ``--virtual-time-budget`` captured the loading screen on a busy machine: the WebAssembly
-    compile does not hold virtual time back.)"""
+    the page is captured every second until the viewer shows the recording (:func:`shows_recording`: not the loading
+    screen, one flat colour, nor Rerun's welcome page), then every ``settle_s`` until three captures are the same
+    picture (the recording has finished streaming in). What made it slow (2.5-3 min for the Review tab, on 2 busy
+    cores) was mostly not the data but the picture never settling: Rerun's default 3D eye eased towards the scene's
+    bounds as they grew, and every frame of that is drawn by the software rasteriser; the blueprint's fixed eye
+    (:func:`dashboards.blueprints.eye_controls`) ends that. The recording is served without the timelines the blueprint
+    does not show (:func:`served_copy`). (``--screenshot`` with ``--virtual-time-budget`` captured the loading screen
+    on a busy machine: the WebAssembly compile does not hold virtual time back.)"""
     chromium = chromium_executable()
     out_png = Path(out_png)
-    with web_server(rrd) as url, atomic_path(out_png) as tmp:
-        tmp.write_bytes(_capture(chromium, url, window, settle_s, timeout))
+    with tempfile.TemporaryDirectory(prefix="palletrone-screenshot-") as work:
+        served = served_copy(rrd, Path(work) / rrd.name)
+        with web_server(served) as url, atomic_path(out_png) as tmp:
+            tmp.write_bytes(_capture(chromium, url, window, settle_s, timeout))
     return out_png
+
+
+LOAD_SCALE = 0.5
+"""The page's size while the recording streams in, as a fraction of the screenshot's: the software rasteriser draws
+every frame of the way on the CPU the viewer needs to take the data in."""
+SCREENSHOT_DROPS_TIMELINES = ("log_time",)
+"""Timelines the screenshot's copy of the recording leaves out: the blueprint shows ``flight_time`` only, and each
+timeline is a column of every chunk the web viewer must take in before it draws."""
+
+
+def not_shown(rrd: Path) -> list[str]:
+    """The entities of ``rrd`` that no tab shows (:data:`dashboards.blueprints.NOT_SHOWN`, under any root: a
+    multi-flight review's ``/flights/<name>/`` too)."""
+    import rerun.chunk as rc
+
+    from .blueprints import NOT_SHOWN
+
+    paths = {ch.entity_path for ch in rc.RrdReader(rrd).stream()}
+    return sorted(p for p in paths if any(p == f"/{s}" or p.endswith(f"/{s}") for s in NOT_SHOWN))
+
+
+def served_copy(rrd: Path, out: Path, timeout: float = 60.0) -> Path:
+    """What the screenshot serves: ``rrd`` without :data:`SCREENSHOT_DROPS_TIMELINES` and the entities no tab shows
+    (:func:`not_shown`) (``rerun rrd filter``, written to ``out``); ``rrd`` itself when that fails (the picture is the
+    same, only the viewer has more to take in)."""
+    try:
+        drop = not_shown(rrd)
+    except Exception:  # an unreadable recording is served as it is (the viewer says what is wrong)
+        return rrd
+    cmd = [*rerun_command(), "rrd", "filter", *[a for t in SCREENSHOT_DROPS_TIMELINES for a in ("--drop-timeline", t)],
+           *[a for e in drop for a in ("--drop-entity", e)], str(rrd), "-o", str(out)]
+    try:
+        done = subprocess.run(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                              timeout=timeout, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return rrd
+    return out if done.returncode == 0 and out.is_file() and out.stat().st_size > 0 else rrd
 
 
 def _capture(chromium: str, url: str, window: tuple[int, int], settle_s: float, timeout: float) -> bytes:
@@ -399,20 +457,36 @@ async def _devtools_capture(profile: Path, proc: subprocess.Popen[bytes], window
                     raise ViewerError(f"chromium could not capture the page: {reply['error']}")
                 return base64.b64decode(reply["result"]["data"])
 
-    try:
+    async def size(w: int, h: int) -> None:
+        nonlocal counter
         counter += 1
-        metrics = {"width": window[0], "height": window[1], "deviceScaleFactor": 1, "mobile": False}
         await ws.write_message(json.dumps({"id": counter, "method": "Emulation.setDeviceMetricsOverride",
-                                           "params": metrics}))
-        while looks_blank(await shot()):
-            await asyncio.sleep(1.0)
-        # the recording is still streaming in: wait until two captures settle_s apart are the same picture
-        previous = await shot()
+                                           "params": {"width": w, "height": h, "deviceScaleFactor": 1,
+                                                      "mobile": False}}))
+
+    async def settled() -> bytes:
+        # the recording is still streaming in: wait until three captures settle_s apart are the same picture (two
+        # alone were once the empty layout, drawn before the data, on a busy machine)
+        previous, same = await shot(), 0
         while True:
             await asyncio.sleep(settle_s)
             current = await shot()
-            if current == previous:
+            same = same + 1 if current == previous else 0
+            if same >= 2:
                 return current
             previous = current
+
+    try:
+        # the recording streams in while the page is small (every frame drawn on the way costs a quarter), then the
+        # page is drawn at its size once
+        await size(max(320, int(window[0] * LOAD_SCALE)), max(180, int(window[1] * LOAD_SCALE)))
+        while True:
+            first = await shot()
+            if not looks_blank(first) and shows_recording(first):
+                break
+            await asyncio.sleep(1.0)
+        await settled()
+        await size(*window)
+        return await settled()
     finally:
         ws.close()

@@ -1,15 +1,18 @@
 """``palletrone-ident``: what the vehicle really weighed and how it responded, from a recorded flight.
 
     palletrone-ident [LOG] [--topics F] [--profile NAME] [--set K=V ...] [--json] [--ignore-quality]
-    palletrone-ident batch PATH... -o results.parquet [--jobs N] [--dask-scheduler ADDRESS] [--force]
+    palletrone-ident batch PATH... -o results.parquet [--review OUT.rrd] [--jobs N] [--dask-scheduler ADDRESS]
+                           [--force]
     palletrone-ident compare LOG [--topics F] [--estimators dob,kf,ukf,momentum,dob-id,zero-phase,kf-rts] [--json]
                              [-o OUT.parquet]
+    palletrone-ident regress PATH... [--baselines DIR] [--update] [--junit OUT.xml]
 
 Without LOG the bundled default flight is identified. Times in the report are seconds from the first IMU sample.
 A log with a degenerate time base, or one that fails a unit/frame quality check, is refused (exit 2, one line naming
 the file and the check; ``--ignore-quality`` runs it anyway, the failed checks in ``warnings``), and a figure no such
 vehicle can have is ``null`` with a warning, never a number (:mod:`ident.gate`).
-The sub-commands live in their own modules (``ident.batch``, ``ident.compare``); this module dispatches to them.
+The sub-commands live in their own modules (``ident.batch``, ``ident.compare``, ``ident.regress``); this module
+dispatches to them, and ``--help`` lists them (:data:`SUBCOMMANDS`).
 The identification itself is :mod:`ident.report` (:func:`~ident.report.identify_flight`, a typed
 :class:`~ident.report.FlightReport`); this module only turns its ``to_json()`` into text or strict JSON
 (:func:`palletrone_logs.clikit.dumps`). ``identify`` and ``identify_details`` are re-exported from there.
@@ -25,7 +28,7 @@ from typing import Any
 
 from palletrone_logs import clikit, load
 from palletrone_logs.samples import default_flight
-from replay.params import apply_overrides, load_profile
+from replay.params import load_params
 
 from .report import identify as identify  # re-exported: ``from ident.cli import identify`` keeps working
 from .report import identify_details as identify_details
@@ -114,11 +117,13 @@ def _ms(x: float | None) -> float | None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Identify mass, cargo events, CoM, handle arm and inertia.")
-    p.add_argument("log", nargs="?", help="flight log (default: the bundled sample flight)")
-    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
-    p.add_argument("--profile", default="paper", help="parameter profile (the controller's nominal values)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    p = argparse.ArgumentParser(prog=PROG, description="Identify mass, cargo events, CoM, handle arm and inertia.",
+                                usage=f"%(prog)s [-h] [LOG] [options]\n       %(prog)s {{{','.join(SUBCOMMANDS)}}} ...",
+                                epilog=clikit.subcommands_epilog(PROG, {k: v[1] for k, v in SUBCOMMANDS.items()}),
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    clikit.add_log(p)
+    clikit.add_topics(p)
+    clikit.add_profile(p)
     p.add_argument("--json", action="store_true")
     clikit.add_ignore_quality(p)
     clikit.add_debug(p)
@@ -127,23 +132,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 def handle(args: argparse.Namespace) -> int:
     path = Path(args.log) if args.log else default_flight()
-    params = apply_overrides(load_profile(args.profile), args.set or [])
+    params = load_params(args.profile, args.set)
     report = identify_flight(load(path, args.topics), params, ignore_quality=args.ignore_quality)
     rep = clikit.jsonable(report.to_json())  # NaN (not computed) as None: "-" in text, null in JSON
     print(clikit.dumps(rep) if args.json else format_report(path, rep))
     return clikit.EXIT_OK
 
 
-SUBCOMMANDS = {"batch": "ident.batch", "compare": "ident.compare"}
+SUBCOMMANDS = {
+    "batch": ("ident.batch", "identify every flight under PATHs into one table (Parquet), a trend plot, a recording"),
+    "compare": ("ident.compare", "the DOB against Kalman filters, a UKF, a momentum observer and post-flight "
+                                 "estimators on one flight"),
+    "regress": ("ident.regress", "replay, identify and compare flights against stored baselines (exit 1 when a "
+                                 "figure moved)"),
+}
+"""The sub-commands: name -> (module with a ``main(argv)``, the one line ``--help`` shows)."""
+
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] in SUBCOMMANDS:
-        # A path literally named "batch" or "compare" can be given as ./batch.
+        # A path literally named "batch", "compare" or "regress" can be given as ./batch.
         import importlib
 
-        module = importlib.import_module(SUBCOMMANDS[args[0]])
+        module = importlib.import_module(SUBCOMMANDS[args[0]][0])
         return int(module.main(args[1:]))
     return clikit.run(PROG, build_parser(), handle, args)
 

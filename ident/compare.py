@@ -290,7 +290,8 @@ def _split(values: FloatArray) -> tuple[dict[str, float | None], dict[str, float
 def _masked_mean(x: FloatArray, mask: BoolArray, min_n: int) -> FloatArray:
     if mask.sum() < min_n:
         return np.full(x.shape[1], np.nan)
-    out: FloatArray = x[mask].mean(axis=0)
+    # a column at a time: no (N, k) gather beside the estimators' outputs (the review's peak memory, issue 12)
+    out: FloatArray = np.array([x[:, j][mask].mean() for j in range(x.shape[1])])
     return out
 
 
@@ -476,8 +477,18 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
     nc = quiet & valid
     min_n = max(2, round(0.2 / dt))
 
+    # each estimator's lag behind the truth, a channel at a time: one truth transform held at once (4 would be
+    # ~35 MB more for 10 minutes at 1 kHz, beside every estimate: the review's peak memory, issue 12)
+    lags: dict[str, list[float]] = {name: [] for name in names if name not in errors}
+    if truth is not None:
+        for j in range(4):
+            moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
+            finder = _Lags(np.ascontiguousarray(truth[valid, j]), dt) if moving else None
+            for name, got in lags.items():
+                got.append(finder.lag(np.ascontiguousarray(outputs[name].human[valid, j])) if finder is not None
+                           else float("nan"))
+            del finder
     per: dict[str, EstimatorFigures] = {}
-    lag_finders: dict[int, _Lags] = {}
     for name in names:
         if name in errors:
             per[name] = EstimatorFigures(error=errors[name])
@@ -487,13 +498,7 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
         fig = EstimatorFigures(us_per_sample=o.us_per_sample, seconds=o.seconds, notes=o.notes)
         if truth is not None:
             fig.rmse_N, fig.rmse_Nm = _split(rms_diff(h, truth, valid))
-            lags = []
-            for j in range(4):
-                moving = np.std(truth[valid, j]) >= (0.5 if j < 3 else 0.1)
-                if moving and j not in lag_finders:  # the truth's transform once, for every estimator
-                    lag_finders[j] = _Lags(np.ascontiguousarray(truth[valid, j]), dt)
-                lags.append(lag_finders[j].lag(np.ascontiguousarray(h[valid, j])) if moving else float("nan"))
-            fig.lag_s = _per_channel(np.array(lags), HUMAN_CHANNELS)
+            fig.lag_s = _per_channel(np.array(lags[name]), HUMAN_CHANNELS)
         fig.bias_N, fig.bias_Nm = _split(_masked_mean(h, nc & cargo, min_n))
         fig.bias_no_contact_N, fig.bias_no_contact_Nm = _split(_masked_mean(h, nc, min_n))
         fig.noise_N, fig.noise_Nm = _split(_highpass_std(h, nc, fs, min_n))
@@ -506,12 +511,12 @@ def compare_flight(log: FlightLog | FlightAnalysis, params: Params | None,
                 keep = valid & ~anyf
                 fig.rmse_unflagged_N, fig.rmse_unflagged_Nm = _split(rms_diff(h, truth, keep))
         if events:
-            ref = h - truth if truth is not None else h
             peaks = np.zeros(4)
-            for e in events:
-                win = (t_s >= e) & (t_s <= e + LOADING_WINDOW_S)
-                if win.any():
-                    peaks = np.maximum(peaks, np.abs(ref[win]).max(axis=0))
+            for e in events:  # each loading window's rows only: no (N, 4) difference of the whole flight
+                a, b = np.searchsorted(t_s, e, side="left"), np.searchsorted(t_s, e + LOADING_WINDOW_S, side="right")
+                if b > a:
+                    ref = h[a:b] - truth[a:b] if truth is not None else h[a:b]
+                    peaks = np.maximum(peaks, np.abs(ref).max(axis=0))
             fig.false_force_loading_N, fig.false_force_loading_Nm = _split(peaks)
         per[name] = fig
 

@@ -1,7 +1,7 @@
 """What every analysis of this package checks before it starts, and the figures it never reports.
 
 Before (:func:`check_inputs`, called by :func:`ident.cli.identify_details` and :func:`ident.compare.compare_flight`,
-so also by ``palletrone-ident batch``, ``palletrone-replay regress`` and the review):
+so also by ``palletrone-ident batch``, ``palletrone-ident regress`` and the review):
 
 * the time base of ``imu`` (:func:`time_base_problem`): no samples, one sample, every stamp the same, stamps running
   backwards (more steps down than up: a reversed log), or less than :data:`MIN_SECONDS` of increasing stamps. Each

@@ -13,7 +13,8 @@ static part is removed — the paper's insight: cargo adds force without torque,
 
 Three independent mass routes, per mass segment:
 
-* ``force_balance``: least squares of ``m f = F_p`` over samples without human contact;
+* ``force_balance``: least squares of ``m f = F_p`` over samples without human contact (``F_p`` here and in
+  ``vertical_ls``: the measured actuators' wrench when the log has them, :func:`acting_wrench`);
 * ``dob_bias``: ``m_bar + mean(e_f,z) / g`` over samples without contact (Eq. 7 with Q(0) = 1);
 * ``vertical_ls``: least squares of ``m f_z = F_p,z + f_ho,z`` over *all* samples, the human vertical force taken from
   the torque-based estimate (Eq. 8) with the segment's static pitch torque removed.
@@ -23,6 +24,13 @@ added, before the controller reacts) is averaged in 50 ms bins, median-filtered 
 pushes, and split by binary segmentation of mean shifts (4 × BIC penalty), keeping shifts of at least ``min_cargo_kg``;
 each event is then placed on the raw samples within 0.5 s. A recursive least-squares estimate with forgetting is
 reported beside it (the "recursive mass estimate").
+
+The masses take the measured actuators' wrench when logged and the specific force less the accelerometer's z bias,
+estimated from the flight's own velocity and attitude (:func:`accel_bias_z`). The warnings name each segment whose
+mass is not to be trusted: too little contact-free flight for the force balance, a standard error above
+:data:`MASS_SE_REL`, a boundary whose step did not happen at once (:data:`BOUNDARY_UNCONFIRMED`: a force building up
+at the CoM could have made it), or a level that came back lighter (a downward force at the CoM around it gives the
+same).
 """
 
 from __future__ import annotations
@@ -43,6 +51,8 @@ FloatArray = NDArray[np.float64]
 BIN_S = 0.05
 REVERT_S = 5.0
 """s: a mass step that comes back within this is a disturbance (a vertical force at the CoM), not a cargo segment."""
+MASS_SE_REL = 0.0025
+"""A segment's mass with a standard error above this fraction of it (its 2 sigma beyond 0.5 %) is said uncertain."""
 MIN_SEGMENT_S = 1.0
 """s: a mass segment shorter than this (or whose mass has no standard error) is merged into a neighbour."""
 T = TypeVar("T")
@@ -158,7 +168,7 @@ def human_force(flight: FlightAnalysis) -> tuple[FloatArray, str]:
 def flight_mass(flight: FlightAnalysis) -> MassResult:
     """:func:`identify_mass` of the flight with the default thresholds, once per flight (identification, the
     comparison's cargo segments and the review share it)."""
-    return flight.cached("ident.mass", lambda: identify_mass(flight.log, flight.params, flight_signals(flight)))
+    return flight.cached("ident.mass", lambda: identify_mass(flight, None, flight_signals(flight)))
 
 
 def _bins(x: FloatArray, per_bin: int) -> FloatArray:
@@ -250,6 +260,7 @@ class RevertedStep:
     t_start_s: float
     t_end_s: float
     delta_kg: float
+    ran_into_cargo: bool = False  # it built up and ran into a cargo event instead of coming back (_gradual_steps)
 
 
 @dataclass
@@ -338,15 +349,40 @@ def _quiet_mask(s: FlightSignals, arm: float, force_n: float, torque_nm: float, 
     return quiet
 
 
+STEADY_RUN_S = 0.2
+"""s: a stretch of contact-free samples at least this long counts as a stay at its level (:func:`_steady`)."""
+
+
 def _steady(s: FlightSignals, idx: NDArray[np.int64], arm: float, force_n: float,
             torque_nm: float) -> tuple[NDArray[np.int64], FloatArray]:
-    """Of samples ``idx``, those whose DOB estimates sit at the segment's static levels (medians): no steady push.
-    Returns them and the static levels (e_f,x, e_f,y, e_t,x, e_t,y, e_t,z)."""
+    """Of samples ``idx``, those whose DOB estimates sit at the segment's static levels: no steady push.
+    Returns them and the static levels (e_f,x, e_f,y, e_t,x, e_t,y, e_t,z).
+
+    The static level is the one the vehicle *returns to*: ``idx`` falls into stretches (runs of consecutive
+    samples) between contacts; stretches whose medians agree within the contact limits are one level, and the level
+    with the most stretches of at least :data:`STEADY_RUN_S` is the static one; between levels with as many, the one
+    with the smaller roll and pitch torque (a CoM nearer the body origin, as the vehicle is built: a vertical push
+    of 8 N at the 0.55 m handle is 4.4 N·m, a 3 cm CoM offset of a 10 kg vehicle 2.9 N·m). A steady
+    vertical push at the handle is no contact to the contact mask once it is held (no horizontal force, no yaw torque,
+    the pitch torque no longer changing), and a segment's median can be its hold: random flights 21, 33, 34 and 89,
+    a 8-11 N vertical push held 2-3 s in a 4-8 s segment, took the push for mass (0.8-1.2 kg, 7-12 %). The hold is
+    one stretch between the push's rise and its release; the static level is on both sides of it."""
     cols = np.column_stack([s.e_f[idx, 0], s.e_f[idx, 1], s.e_t[idx, 0], s.e_t[idx, 1], s.e_t[idx, 2]])
     if len(idx) == 0:
         return idx, np.full(5, np.nan)
-    static = np.median(cols, axis=0)
     lim = np.array([force_n, force_n, torque_nm, force_n * arm, torque_nm])
+    cuts = np.flatnonzero(np.diff(idx) > 1) + 1
+    stretches = np.split(np.arange(len(idx)), cuts)
+    levels = np.array([np.median(cols[r], axis=0) for r in stretches])
+    long_run = np.array([len(r) * s.dt >= STEADY_RUN_S for r in stretches])
+    best, best_score = None, (-1, -np.inf)
+    for i in range(len(stretches)):
+        same = np.all(np.abs(levels - levels[i]) < lim, axis=1)
+        score = (int(long_run[same].sum()), -float(np.hypot(levels[i, 2], levels[i, 3])))
+        if score > best_score:
+            best, best_score = same, score
+    assert best is not None
+    static = np.median(cols[np.concatenate([r for r, k in zip(stretches, best, strict=True) if k])], axis=0)
     ok = np.all(np.abs(cols - static) < lim, axis=1)
     return idx[ok], static
 
@@ -382,6 +418,69 @@ def _significant(y: FloatArray, cps: list[int], min_step: float) -> list[int]:
     return cps
 
 
+BIAS_WINDOW_S = 1.0
+"""s: the windows whose mean specific force enters the accelerometer's z bias (:func:`accel_bias_z`)."""
+BIAS_MAX = 0.5
+"""m/s²: an accelerometer z bias estimate beyond this is no bias (a poor velocity): none is removed."""
+
+
+BIAS_NOT_ESTIMATED = ("accelerometer z bias not estimated from this flight (it needs the pose and a velocity covering "
+                      "at least 3 windows of {window:.2f} s): the masses include it uncorrected (a bias b reads as a "
+                      "mass error of -b/g: 0.1 m/s² is 1 %)")
+"""The warning when :func:`accel_bias_z` cannot estimate the bias (e.g. a flight without a pose, or with gaps)."""
+
+
+def accel_bias_z(flight: FlightAnalysis, s: FlightSignals, g: float) -> tuple[float, float]:
+    """The accelerometer's bias along body z (m/s², FRD), from the flight's own velocity and attitude: over each
+    :data:`BIAS_WINDOW_S` window of the flight that the velocity covers, the mean specific force ``f_z`` less what the
+    motion gives, ``R_zz (a_z - g)`` (NED: the specific force is ``R^T (a - g e_z)``, whose z part is
+    ``R_zz (a_z - g)`` while the body stays level, as the fully actuated vehicle does under pushes; ``a_z`` the
+    window's mean vertical acceleration, its velocity change over its duration; ``R_zz`` its mean cos(roll) cos(pitch)
+    from the pose); the median over the windows, and its standard error (1.25 × 1.48 × the residuals' median
+    absolute deviation / sqrt(n)). Contact does not matter: the motion it causes is in ``a_z``. A flight shorter than
+    4 windows is cut into 4 (at least 0.25 s each). ``(0, 0)`` without a velocity (or pose) covering at least 3
+    windows, or beyond :data:`BIAS_MAX` — with a NaN standard error then: not estimated (the identification says so in
+    its warnings, :data:`BIAS_NOT_ESTIMATED`). The force balance
+    ``m f = F_p`` reads a bias ``b`` as a mass error of ``-b / f_z``: the random flights' biases (0.015-0.09 m/s²,
+    × 0.5-3 of the profile's 0.03) were 0.15-0.9 % of their masses."""
+    from replay.errors import ReplayError
+    from replay.rotations import matrix_from_quat
+
+    try:
+        vel = flight.velocity
+    except (ReplayError, KeyError, ValueError):
+        return 0.0, float("nan")
+    log = flight.log
+    if "pose" not in log or not log["pose"].has("qw", "qx", "qy", "qz") or len(vel.t_ns) < 2:
+        return 0.0, float("nan")
+    pose = log["pose"]
+    pt = np.asarray(pose.t_ns)
+    rzz = matrix_from_quat(pose.columns("qw", "qx", "qy", "qz"))[:, 2, 2]
+    vt = np.asarray(vel.t_ns)
+    period = 1e9 / max(vel.rate_hz, 1e-9)
+    resid = []
+    window = max(0.25, min(BIAS_WINDOW_S, float(s.t_s[-1]) / 4))
+    edges = np.searchsorted(s.t_s, np.arange(0.0, s.t_s[-1], window))
+    for a, b in itertools.pairwise([*edges.tolist(), len(s.t_s)]):
+        if b - a < 10:
+            continue
+        ta, tb = int(s.t_ns[a]), int(s.t_ns[b - 1])
+        lo, hi = np.searchsorted(vt, [ta - 2 * period, tb + 2 * period])
+        inside = vt[lo:hi]
+        if len(inside) < 3 or inside[0] > ta or inside[-1] < tb or np.max(np.diff(inside)) > 3 * period:
+            continue  # the velocity does not cover the window (tracking lost)
+        p0, p1 = np.searchsorted(pt, [ta, tb])
+        if p1 <= p0:
+            continue
+        az = (np.interp(tb, vt, vel.v[:, 2]) - np.interp(ta, vt, vel.v[:, 2])) / ((tb - ta) * 1e-9)
+        resid.append(float(np.mean(s.f_imu[a:b, 2])) - float(np.mean(rzz[p0:p1])) * (az - g))
+    if len(resid) < 3:
+        return 0.0, float("nan")
+    bias = float(np.median(resid))
+    se = 1.2533 * 1.4826 * float(np.median(np.abs(np.asarray(resid) - bias))) / float(np.sqrt(len(resid)))
+    return (bias, se) if abs(bias) <= BIAS_MAX else (0.0, float("nan"))
+
+
 def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: FlightSignals | None = None,
                   contact_force_n: float = 1.5, contact_torque_nm: float = 0.5,
                   min_cargo_kg: float = 0.3) -> MassResult:
@@ -398,7 +497,16 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
     n = len(s.t_s)
     fz = s.f_imu[:, 2]
     Fz = s.applied[:, 2]
+    # the routes' F_p: the measured actuators' wrench when logged (the command differs from what the rotors gave
+    # by 0.6-0.9 % of the thrust in steady hover on random flights 22 and 23: their masses were that light)
+    acting = acting_wrench(log, params, s)[0]
     quiet = quiet_mask(s, arm0, contact_force_n, contact_torque_nm)
+    # the routes' specific force less the accelerometer's z bias, estimated from the flight's own velocity
+    bias_z, bias_se = accel_bias_z(flight or FlightAnalysis.of(log, params), s, g)
+    bias_warning = [] if np.isfinite(bias_se) else [
+        BIAS_NOT_ESTIMATED.format(window=max(0.25, min(BIAS_WINDOW_S, float(s.t_s[-1]) / 4)))]
+    bias_se = bias_se if np.isfinite(bias_se) else 0.0
+    f_c = s.f_imu - np.array([0.0, 0.0, bias_z])
     # cargo events: the per-sample vertical mass m_k = (F_p,z + f_ho,z) / f_z, the human vertical force taken from
     # the pitch torque (Eq. 8) so that pushes largely cancel; 50 ms bins, a 1 s running median against the pulses
     # that remain; mean shifts of at least min_cargo_kg
@@ -416,6 +524,10 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
     # a step that comes back within REVERT_S is not cargo but a vertical force the handle's torque does not explain
     # (a downdraft at the CoM): its segment is merged into its neighbours and kept as a disturbance
     edges, reverted = _reverting_steps(edges, smooth, per_bin, s.t_s, min_cargo_kg, m_k)
+    # a step that built up (not at once, as cargo placed does) into a short segment that ends at a cargo event:
+    # a vertical force at the CoM that ran into the cargo event, kept as a disturbance too
+    edges, gradual = _gradual_steps(edges, smooth, per_bin, s.t_s, min_cargo_kg, m_k)
+    reverted = sorted([*reverted, *gradual], key=lambda r: r.t_start_s)
     guard = round(0.3 / s.dt)
     excluded = np.zeros(n, dtype=bool)  # the reverted steps' samples (and a guard) are no segment's mass
     for r in reverted:
@@ -435,11 +547,13 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
             static = np.median(np.column_stack([s.e_f[inner, :2], s.e_t[inner]]), axis=0)
         ety_static = float(static[3])
         fho_z = -(s.e_t[a:b, 1] - ety_static) / arm0  # Eq. (8) with the static CoM torque removed
-        m_fb, se_fb = _ls(s.f_imu[q].ravel(), s.applied[q, :3].ravel())  # m f = F_p, no contact
+        m_fb, se_fb = _ls(f_c[q].ravel(), acting[q, :3].ravel())  # m f = F_p, no contact
         bias = s.e_f[q, 2]
         m_dob = m_bar + float(np.mean(bias)) / g if len(q) else float("nan")  # Eq. (7), Q(0) = 1
         se_dob = float(np.std(bias) / np.sqrt(max(1.0, len(q) * s.dt / 0.1)) / g) if len(q) > 1 else float("nan")
-        m_ls, se_ls = _ls(fz[inner], Fz[inner] + fho_z[inner - a])  # m f_z = F_p,z + f_ho,z over all samples
+        m_ls, se_ls = _ls(f_c[inner, 2], acting[inner, 2] + fho_z[inner - a])  # m f_z = F_p,z + f_ho,z, all
+        # the bias's own uncertainty: m f_z = F reads an error e of f_z's bias as m e / g of mass
+        se_fb, se_ls = (float(np.hypot(se, m * bias_se / g)) for se, m in ((se_fb, m_fb), (se_ls, m_ls)))
         quiet_s = len(q) * s.dt
         warning = None
         if quiet_s >= 0.5 and np.isfinite(m_fb):
@@ -477,6 +591,13 @@ def identify_mass(log: FlightLog | FlightAnalysis, params: Params | None, sig: F
     with np.errstate(divide="ignore", invalid="ignore"):
         rls = rls_mass(fz, Fz + fho_z_all, lam=1.0 - s.dt / 1.0, m0=m_bar)
     arm, arm_src, arm_dob = handle_arm(log, s, segments, params)
+    warnings += _boundary_warnings(segments, edges, m_k, s.t_s)
+    warnings += [f"mass of segment {i} ({seg.t_start_s:.1f}-{seg.t_end_s:.1f} s) uncertain: standard error "
+                 f"{seg.mass_std_kg:.3f} kg ({seg.mass_std_kg / seg.mass_kg:.2%} of {seg.mass_kg:.3f} kg)"
+                 for i, seg in enumerate(segments)
+                 if np.isfinite(seg.mass_std_kg) and seg.mass_std_kg > MASS_SE_REL * abs(seg.mass_kg)]
+    warnings += _lift_warnings(segments, reverted)
+    warnings += bias_warning
     return MassResult(segments, arm, arm_src, rls, mb, tb, warnings, arm_dob, reverted)
 
 
@@ -540,6 +661,108 @@ def _reverting_steps(edges: list[int], smooth: FloatArray, per_bin: int, t_s: Fl
             del edges[k : k2 + 2]
             changed = True
     return edges, sorted(found, key=lambda r: r.t_start_s)
+
+
+def _level(smooth: FloatArray, per_bin: int, a: int, b: int) -> float:
+    """The level (kg) of samples ``a … b - 1``: the median of ``smooth`` (the 1 s running median of the per-sample
+    mass's bins of ``per_bin`` samples) over them."""
+    part = smooth[a // per_bin : max(a // per_bin + 1, b // per_bin)]
+    return float(np.median(part)) if len(part) else float("nan")
+
+
+def _gradual_steps(edges: list[int], smooth: FloatArray, per_bin: int, t_s: FloatArray, min_step: float,
+                   m_k: FloatArray) -> tuple[list[int], list[RevertedStep]]:
+    """``edges`` (sample indices, 0 … N) without the boundaries where the per-sample mass ``m_k`` (N,) kg did not
+    step at once (:func:`_sharp`) into a segment shorter than :data:`REVERT_S` whose other edge is a step that did
+    (cargo placed, at one instant): a vertical force at the CoM (a downdraft) building up, then running into a cargo
+    event before it came back — random flights 44 (a 3.2 N downdraft 14.4-19.3 s, cargo loaded at 19.5 s) and 110
+    (3.3 N 17.5-21.4 s, cargo loaded at 21.1 s) each gave a phantom cargo segment. The short segment becomes a
+    :class:`RevertedStep` (a disturbance; its samples are no segment's mass). With such segments on both sides (44:
+    an unload 3.8 s before the downdraft), the force is taken on the side where it pulls down, as a downdraft, a
+    tether or a weight does (a lift at the CoM is what :func:`_lift_warnings` warns of). Levels as in
+    :func:`_reverting_steps`; ``min_step`` kg, ``t_s`` (N,) s the stamps."""
+    edges = list(edges)
+    found: list[RevertedStep] = []
+    changed = True
+    while changed and len(edges) > 3:
+        changed = False
+        lv = [_level(smooth, per_bin, a, b) for a, b in itertools.pairwise(edges)]
+        sharp = [True, *(_sharp(m_k, edges[k], t_s, lv[k] - lv[k - 1]) for k in range(1, len(edges) - 1)), True]
+        for k in range(1, len(edges) - 1):
+            if sharp[k] or abs(lv[k] - lv[k - 1]) < min_step:
+                continue
+            after = (k + 1 < len(edges) - 1 and sharp[k + 1] and t_s[edges[k + 1] - 1] - t_s[edges[k]] < REVERT_S)
+            before = (k - 1 > 0 and sharp[k - 1] and t_s[edges[k] - 1] - t_s[edges[k - 1]] < REVERT_S)
+            if not (after or before):
+                continue
+            if after and before:  # either side could be the force: the one it makes pull down (_lift_warnings)
+                after = lv[k] > lv[k - 1]
+            a, b = (edges[k], edges[k + 1]) if after else (edges[k - 1], edges[k])
+            delta = lv[k] - lv[k - 1] if after else lv[k - 1] - lv[k]
+            found.append(RevertedStep(float(t_s[a]), float(t_s[b - 1]), delta, ran_into_cargo=True))
+            del edges[k]
+            changed = True
+            break
+    return edges, found
+
+
+def sharp_fraction(m_k: FloatArray, e: int, t_s: FloatArray, delta: float) -> float:
+    """The part of a step of ``delta`` kg at sample ``e`` that the per-sample mass ``m_k`` (N,) kg (stamps ``t_s``
+    (N,) s) makes within :data:`SHARP_S` either side of it (NaN when it cannot tell); :func:`_sharp` compares it
+    with :data:`SHARP_FRACTION`."""
+    dt = float(np.median(np.diff(t_s))) if len(t_s) > 1 else 1.0
+    w, g = max(3, round(SHARP_S / dt)), max(1, round(0.01 / dt))
+    before, after = m_k[max(0, e - g - w) : max(0, e - g)], m_k[e + g : e + g + w]
+    before, after = before[np.isfinite(before)], after[np.isfinite(after)]
+    if len(before) < 3 or len(after) < 3 or not np.isfinite(delta) or delta == 0:
+        return float("nan")
+    return (float(np.median(after)) - float(np.median(before))) / delta
+
+
+BOUNDARY_UNCONFIRMED = "mass segment boundary at {t:.2f} s not confirmed as cargo"
+"""The start of the warning for a mass segment boundary that may be no cargo event (:func:`_boundary_warnings`,
+:func:`ident.events.flight_events`); the benchmark reads the time in it."""
+
+
+def _boundary_warnings(segments: list[Segment], edges: list[int], m_k: FloatArray, t_s: FloatArray) -> list[str]:
+    """A warning for each mass segment boundary (``edges``: sample indices 0 … N, one more than ``segments``) where
+    the per-sample mass ``m_k`` (N,) kg did not step at once (:func:`_sharp`): cargo placed steps the specific force
+    the moment it is, a force at the CoM builds up over its rise — the boundary may be no cargo, and the masses
+    either side may hold that force."""
+    out = []
+    for k in range(1, len(segments)):
+        a, b = segments[k - 1], segments[k]
+        delta = b.mass_kg - a.mass_kg
+        frac = sharp_fraction(m_k, edges[k], t_s, delta)
+        if np.isfinite(frac) and frac >= SHARP_FRACTION:
+            continue
+        made = "cannot tell" if not np.isfinite(frac) else f"{max(frac, 0.0):.0%} of it"
+        out.append(BOUNDARY_UNCONFIRMED.format(t=b.t_start_s)
+                   + f": the mass stepped by {delta:+.2f} kg but not at once ({made} within "
+                   f"{SHARP_S * 1e3:.0f} ms either side; cargo placed steps at once); a vertical gust or pull at the "
+                   f"CoM could explain it: the masses of segment {k - 1} ({a.t_start_s:.1f}-{a.t_end_s:.1f} s) and "
+                   f"segment {k} ({b.t_start_s:.1f}-{b.t_end_s:.1f} s) are uncertain")
+    return out
+
+
+def _lift_warnings(segments: list[Segment], reverted: list[RevertedStep]) -> list[str]:
+    """A warning for each mass segment with a step that came back *lighter* (``reverted``): a force at the CoM that
+    lifts is rare (a downdraft, a tether, a weight set down all pull down), and the same per-sample mass comes from a
+    downward force on either side of the step instead — random flight 89, downdrafts 0.1-4.2 and 6.3-10.5 s taken for
+    the level and the quiet hover between them for a lift. The segment's mass is then its level's, possibly too
+    heavy by the step."""
+    out = []
+    for r in reverted:
+        if r.delta_kg >= 0:
+            continue
+        for i, seg in enumerate(segments):
+            if seg.t_start_s <= r.t_start_s <= seg.t_end_s:
+                out.append(f"mass of segment {i} ({seg.t_start_s:.1f}-{seg.t_end_s:.1f} s) uncertain: its level was "
+                           f"{-r.delta_kg:.2f} kg lighter from {r.t_start_s:.2f} to {r.t_end_s:.2f} s, without the "
+                           f"handle's torque; a downward force at the CoM (a downdraft, a tether) around "
+                           f"that span gives the same, and the mass would then be {seg.mass_kg + r.delta_kg:.3f} kg")
+                break
+    return out
 
 
 def _runs_from(k: int, edges: list[int], lv: list[float], t_s: FloatArray) -> list[int]:

@@ -2,11 +2,11 @@
 
     pytest --flights DIR [--flights DIR ...] [--baselines DIR]
 
-Each flight under the directories (found as ``palletrone-replay regress`` finds them) becomes one test item,
+Each flight under the directories (found as ``palletrone-ident regress`` finds them) becomes one test item,
 ``flights/<file name>``, which runs :func:`ident.regress.check_flight` against ``--baselines`` (default
 ``./baselines``, relative to where pytest is started) and fails with the table of the figures that moved (or with
 the reason the flight is unusable, e.g. no baseline). Create or refresh the baselines with
-``palletrone-replay regress DIR --baselines BASELINES --update``.
+``palletrone-ident regress DIR --baselines BASELINES --update``.
 
 Without ``--flights`` the plugin adds nothing: no items, no fixtures, and nothing heavy is imported (this module is
 loaded into every pytest run of an environment where palletrone is installed).
@@ -43,9 +43,9 @@ class FlightItem(pytest.Item):
 
     def runtest(self) -> None:
         from ident.regress import check_flight, settings_text
-        from replay.params import load_profile
+        from replay.params import load_params
 
-        outcome = check_flight(self.flight, self.baselines, load_profile("paper"), settings_text("paper", [], None))
+        outcome = check_flight(self.flight, self.baselines, load_params("paper"), settings_text("paper", [], None))
         if outcome.status != "hold":
             raise FlightRegressionError(outcome.text())
 

@@ -125,7 +125,9 @@ def identify_flight(flight: FlightLog | FlightAnalysis, params: Params | None = 
     human = human_wrench_stats(fa)  # the push statistics from the best post-flight estimate (ident.best)
     said = best_estimate(fa).notes.get("warnings")  # the post-flight residual's limits (an uncertain mass ...)
     warnings += [str(w) for w in said] if isinstance(said, list) else []
-    report = FlightReport(mass, inertia, frf, adm, flight_events(fa), mass.handle_arm_source, sig.wrench_source,
+    events = flight_events(fa)
+    warnings += events.warnings  # what the event timeline cannot tell (a force along the handle's line ...)
+    report = FlightReport(mass, inertia, frf, adm, events, mass.handle_arm_source, sig.wrench_source,
                           warnings, fa.params, flight_actuator_dynamics(fa), human)
     # a figure no such vehicle can have is None in to_json, never a number; here, the warnings saying why
     report.warnings += withhold_implausible(report._figures(), fa.params)

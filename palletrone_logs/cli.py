@@ -118,25 +118,22 @@ def format_validate(rep: QualityReport) -> str:
 
 
 def _log_arg(p: argparse.ArgumentParser, optional: bool = True) -> None:
-    if optional:
-        p.add_argument("log", nargs="?", help="log file or rosbag2 directory (default: the bundled sample flight)")
-    else:
-        p.add_argument("log", help="log file or rosbag2 directory")
-    p.add_argument("--topics", metavar="FILE", help="TOML topic map (see README)")
+    clikit.add_log(p, optional=optional)
+    clikit.add_topics(p)
     clikit.add_debug(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=PROG, description="Inspect, validate, convert and export flight logs.")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
     p = sub.add_parser("info", help="streams with count, rate, start/end, channels")
     _log_arg(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
-    p = sub.add_parser("validate", help="quality report: rates, gaps, stamps, NaN/inf, frame and unit sanity")
+    p = sub.add_parser("validate", help="quality report: rates, gaps, NaN, frames, units")
     _log_arg(p)
     p.add_argument("--json", action="store_true", help="machine-readable output")
     p.add_argument("--strict", action="store_true", help="exit 1 when the report has warnings")
-    p = sub.add_parser("convert", help="write the log in another format (by the output suffix)")
+    p = sub.add_parser("convert", help="write the log in another format (by its suffix)")
     _log_arg(p, optional=False)
     p.add_argument("-o", "--output", required=True, help="OUT.mcap, OUT.db3, OUT.bag, OUT.ulg, OUT.csv or OUT.parquet")
     p = sub.add_parser("export", help="one stream as a table (t_ns and its channels)")

@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -46,6 +46,37 @@ def jsonable(obj: Any) -> Any:
 def dumps(obj: Any) -> str:
     """What a ``--json`` option prints: :func:`jsonable` of ``obj``, indented by 2, strict (no NaN, no inf)."""
     return json.dumps(jsonable(obj), indent=2, allow_nan=False)
+
+
+def add_log(parser: argparse.ArgumentParser, *, optional: bool = True, default: str = "the bundled sample flight",
+            what: str = "flight log: a file or a rosbag2 directory") -> None:
+    """The positional ``LOG`` of a command on one flight (``args.log``); ``optional``: without it, ``default``."""
+    if optional:
+        parser.add_argument("log", nargs="?", metavar="LOG", help=f"{what} (default: {default})")
+    else:
+        parser.add_argument("log", metavar="LOG", help=what)
+
+
+def add_topics(parser: argparse.ArgumentParser) -> None:
+    """``--topics FILE``: the TOML topic map a log is read with (``args.topics``, ``None``: by its format)."""
+    parser.add_argument("--topics", metavar="FILE", help="TOML topic map (see README)")
+
+
+def add_profile(parser: argparse.ArgumentParser, *, set_metavar: str = "KEY=VALUE",
+                set_help: str = "override a parameter (repeatable)") -> None:
+    """``--profile NAME|FILE`` (default ``paper``) and repeatable ``--set KEY=VALUE`` (``args.profile``,
+    ``args.set``: a list or ``None``); the parameters they mean are ``replay.params.load_params(args.profile,
+    args.set)`` (the replay layer's, which this one does not import)."""
+    parser.add_argument("--profile", default="paper", help="parameter profile: a name or a TOML file (default: paper)")
+    parser.add_argument("--set", action="append", metavar=set_metavar, help=set_help)
+
+
+def subcommands_epilog(prog: str, commands: Mapping[str, str]) -> str:
+    """A ``--help`` epilog listing sub-commands (name -> what it does), one line each, for a command whose
+    sub-commands are dispatched before argparse sees them (use ``argparse.RawDescriptionHelpFormatter``)."""
+    width = max(map(len, commands))
+    lines = [f"  {name:<{width}}  {what}" for name, what in commands.items()]
+    return "\n".join(["sub-commands:", *lines, "", f"'{prog} COMMAND --help' shows a sub-command's options."])
 
 
 def add_debug(parser: argparse.ArgumentParser) -> None:

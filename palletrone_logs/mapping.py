@@ -33,8 +33,8 @@ from numpy.typing import NDArray
 from . import frames
 from .errors import MappingError
 from .model import Provenance, Stream, stream_from_columns
+from .rawsource import RawSource, TopicData
 from .schema import STREAMS
-from .sources import RawSource, TopicData
 
 PROJECT_PREFIX = "/palletrone/"
 
@@ -370,7 +370,7 @@ def _groups_first(stream: str, cand: dict[str, str]) -> list[list[str]]:
 
 
 def _has_json(obj: Any, path: str) -> bool:
-    from .sources import _json_get
+    from .rawsource import _json_get
 
     try:
         _json_get(obj, path)

@@ -1,7 +1,7 @@
 """Checks on the files a command reads and writes, before it opens or replaces them.
 
 Every command that writes a file (``-o``, ``--junit``, ``--screenshot``…) calls :func:`check_output` on it before it
-starts the work, and writes it through :func:`palletrone_logs.writers.atomic_path` (which checks again):
+starts the work, and writes it through :func:`palletrone_logs.atomic.atomic_path` (which checks again):
 
 * an existing **directory** is never replaced (nor deleted): it is refused, as is any other existing thing that is not
   a regular file (a FIFO, a device such as ``/dev/null``, a socket);

@@ -43,7 +43,8 @@ from .mapping import (
     required_paths,
 )
 from .model import FlightLog, LogMetadata, Stream
-from .sources import McapSource, RawSource
+from .rawsource import RawSource
+from .sources import McapSource
 from .sources_native import Ros1BagSource, open_sqlite
 
 MAGICS: dict[bytes, str] = {
@@ -241,7 +242,7 @@ class UlogReader:
     name: str = "ulog"
 
     def sniff(self, path: Path, head: bytes) -> bool:
-        from .ulog import ULOG_MAGIC
+        from .ulog_profiles import ULOG_MAGIC
 
         return head.startswith(ULOG_MAGIC)
 

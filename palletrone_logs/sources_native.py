@@ -20,19 +20,10 @@ from typing import BinaryIO
 import numpy as np
 from numpy.typing import NDArray
 
+from .chunks import check_claim, inflate
 from .errors import CorruptLogError, LogError, TruncatedLogError
+from .rawsource import BATCH, RawSource, TopicData, TopicInfo, _feed_slices, _finish_all, _typestore_from_defs
 from .rosmsg import LayoutError
-from .sources import (
-    BATCH,
-    RawSource,
-    TopicData,
-    TopicInfo,
-    _feed_slices,
-    _finish_all,
-    _typestore_from_defs,
-    check_claim,
-    inflate,
-)
 
 U32 = struct.Struct("<I")
 
@@ -365,7 +356,7 @@ def sqlite_uncompressed(path: Path) -> Path | None:
 
 def open_sqlite(path: Path) -> RawSource:
     """Plain SQL for an uncompressed rosbag2 sqlite3 bag, rosbags' reader for a compressed one."""
-    from .sources import RosbagsSource
+    from .sources_rosbags import RosbagsSource
 
     db = sqlite_uncompressed(path)
     return Sqlite3Source(path, db) if db is not None else RosbagsSource(path, "rosbag2")

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from .atomic import atomic_path
 from .errors import CorruptLogError, LogError, MappingError, OutputError
 from .mapping import TopicMap, convert_frames
 from .model import FlightLog, LogMetadata, Provenance, Stream, stream_from_columns
@@ -61,8 +62,6 @@ def _meta_json(log: FlightLog) -> str:
 
 def write_table(log: FlightLog, out: str | Path, *, inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write ``log`` in the long layout to ``.csv`` or ``.parquet`` (atomically; never over one of ``inputs``)."""
-    from .writers import atomic_path
-
     target = Path(out)
     df = long_frame(log)
     with atomic_path(target, inputs=inputs) as tmp:
@@ -88,8 +87,6 @@ def write_parquet(df: pd.DataFrame, path: Path, meta: dict[str, str] | None = No
 def export_stream(log: FlightLog, name: str, out: str | Path, *, inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write one stream as a table with columns ``t_ns`` and its channel names (``.csv`` or ``.parquet``; atomically,
     never over one of ``inputs``). A stream the log lacks is a :class:`LogError` naming the log."""
-    from .writers import atomic_path
-
     target = Path(out)
     suffix = target.suffix.lower()
     if suffix not in (".csv", ".parquet"):
@@ -159,7 +156,7 @@ def lab_columns(df: pd.DataFrame) -> tuple[str, list[str]] | None:
 def _read_lab(path: Path, fmt: str, df: pd.DataFrame, tcol: str, cols: list[str]) -> FlightLog:
     """A lab MATLAB-style table through the same lab profile and stream builder as the ``/data_log`` bags."""
     from .mapping import LAB_TOPIC, LAB_TYPE, build_stream, lab_map, required_paths
-    from .sources import TopicData
+    from .rawsource import TopicData
 
     try:
         t = pd.to_numeric(df[tcol], errors="raise").to_numpy(dtype=np.float64)

@@ -77,94 +77,31 @@ from .errors import CorruptLogError, MappingError
 from .mapping import StreamMap, TopicMap, convert_frames
 from .model import FlightLog, LogMetadata, Provenance, Stream, stream_from_columns
 from .schema import STREAMS
+from .ulog_meta import UlogMetadata, ulog_metadata
+from .ulog_profiles import (
+    _Q,
+    _V,
+    ATTRIBUTES_INFO,
+    CLOCK_TOPIC,
+    GPS_TOPICS,
+    GROUPS,
+    LAB_TOPICS,
+    NS_FIELD,
+    OWN_PREFIX,
+    ULOG_MAGIC,
+    Candidate,
+    _lab_candidate,
+    profile_topics,
+)
 
-ULOG_MAGIC = b"ULog\x01\x12\x35"
-LAB_TOPICS = ("thrust_command", "servo_command", "servo_angle", "wrench_command", "torque_dhat")
-OWN_PREFIX = "palletrone_"  # topics our writer adds for the channels PX4 and the lab firmware have no topic for
-NS_FIELD = "palletrone_ns"  # uint16, the sub-microsecond remainder of t_ns (our writer's, when the source had one)
-ATTRIBUTES_INFO = "palletrone_attributes"  # info-multiple message: the JSON list of a log's own attributes
-GPS_TOPICS = ("vehicle_gps_position", "sensor_gps")
-CLOCK_TOPIC = "palletrone_clock"  # our writer's: a sample at each parameter change and dropout (see ulog_writer)
+__all__ = [  # the profiles and the metadata are importable from here as before
+    "ATTRIBUTES_INFO", "CLOCK_TOPIC", "GPS_TOPICS", "GROUPS", "LAB_TOPICS", "NS_FIELD", "OWN_PREFIX", "ULOG_MAGIC",
+    "Candidate", "UTopic", "UlogFile", "UlogMetadata", "choose_profile", "load_ulog", "parse", "profile_topics",
+    "ulog_metadata",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """One way to get a channel group: a topic and, per channel, the field names tried in order (old and new)."""
-
-    topic: str
-    fields: dict[str, tuple[str, ...]]
-    own: bool = False  # a palletrone_* topic (px4-palletrone only)
-
-
-def _arr(base: str, channels: Iterable[str], *alias: str) -> dict[str, tuple[str, ...]]:
-    return {c: (f"{base}[{i}]", *(f"{a}[{i}]" for a in alias)) for i, c in enumerate(channels)}
-
-
-def _same(channels: Iterable[str], *alias_prefix: str) -> dict[str, tuple[str, ...]]:
-    return {c: (c, *(f"{p}{c}" for p in alias_prefix)) for c in channels}
-
-
-def _own(stream: str, group: tuple[str, ...]) -> Candidate:
-    return Candidate(f"{OWN_PREFIX}{stream}", {c: (c,) for c in group}, own=True)
-
-
-_Q = ("qw", "qx", "qy", "qz")
-_XYZ = ("x", "y", "z")
-_V = ("vx", "vy", "vz")
-
-
-def _groups() -> dict[str, list[list[Candidate]]]:
-    """stream → per channel group (canonical order), the candidates in order. The first is what the writer uses."""
-    g: dict[str, list[list[Candidate]]] = {}
-    for name, spec in STREAMS.items():
-        g[name] = [[_own(name, grp)] for grp in spec.groups]
-    imu = STREAMS["imu"].groups
-    g["imu"] = [[Candidate("sensor_combined", _arr("accelerometer_m_s2", imu[0]))],
-                [Candidate("sensor_combined", _arr("gyro_rad", imu[1], "gyro_rad_s"))]]
-    g["pose"] = [
-        [Candidate("vehicle_local_position", _same(_XYZ)),
-         Candidate("vehicle_odometry", {c: (f"position[{i}]", c) for i, c in enumerate(_XYZ)}),
-         Candidate("control_state", {c: (f"{c}_pos",) for c in _XYZ})],
-        [Candidate("vehicle_attitude", _arr("q", _Q)), Candidate("vehicle_odometry", _arr("q", _Q)),
-         Candidate("control_state", _arr("q", _Q))],
-    ]
-    g["velocity"] = [[_own("velocity", _V), Candidate("vehicle_local_position", _same(_V)),
-                      Candidate("vehicle_odometry", {c: (f"velocity[{i}]", c) for i, c in enumerate(_V)})]]
-    act = STREAMS["actuators"].groups
-    g["actuators"] = [[Candidate("thrust_command", _arr("thrust_command", act[0]))],
-                      [Candidate("servo_angle", _arr("servo_angle", act[1]))],
-                      [Candidate("servo_command", _arr("servo_command", act[2]))],
-                      [Candidate("actuator_outputs", _arr("output", act[3]))]]
-    g["battery"] = [[Candidate("battery_status", {"voltage": ("voltage_v", "voltage_filtered_v")})]]
-    g["wrench_cmd"] = [[Candidate("wrench_command", {"fx": ("fx_d",), "fy": ("fy_d",), "fz": ("fz_d",)})],
-                       [Candidate("wrench_command", {"tx": ("tr_d",), "ty": ("tp_d",), "tz": ("ty_d",)})]]
-    est = STREAMS["onboard_estimate"].groups
-    g["onboard_estimate"] = [[_own("onboard_estimate", est[0])],
-                             [Candidate("torque_dhat", _arr("xyz", est[1]))],
-                             [_own("onboard_estimate", est[2])]]
-    return g
-
-
-GROUPS: dict[str, list[list[Candidate]]] = _groups()
-"""stream → channel group → candidate topics (module docstring); ``own`` and lab topics only in px4-palletrone."""
-
-
-def _lab_candidate(c: Candidate) -> bool:
-    return c.own or c.topic in LAB_TOPICS
-
-
-def profile_topics(profile: str) -> list[str]:
-    """The topic names a profile reads (instance 0 of each)."""
-    out: list[str] = []
-    for groups in GROUPS.values():
-        for cands in groups:
-            for c in cands:
-                if (profile == "px4-palletrone" or not _lab_candidate(c)) and c.topic not in out:
-                    out.append(c.topic)
-    return out
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -530,57 +467,3 @@ def load_ulog(path: Path, topic_map: TopicMap | None = None) -> FlightLog:
     if not any(len(t.t_ns) for t in uf.topics.values()):
         notes = ["no messages", *notes]
     return FlightLog(streams, LogMetadata(str(path), "ulog", profile, tuple(notes), tuple(uf.attributes)))
-
-
-# ---------------------------------------------------------------------------------------------------------------------
-# the metadata, decoded
-
-
-@dataclass(frozen=True)
-class UlogMetadata:
-    """A ULog's metadata as kept in a log's attributes: info messages, parameters (initial values and their changes
-    ``(t_ns, name, value)``), logger dropouts ``(t_ns, seconds)``, the wall-clock start (ISO 8601 UTC) if known."""
-
-    info: dict[str, Any]
-    parameters: dict[str, Any]
-    parameter_changes: list[tuple[int, str, Any]]
-    dropouts: list[tuple[int, float]]
-    start_utc: str | None
-
-    @property
-    def vehicle(self) -> str:
-        """One line: system, hardware, software (``PX4 on AUAV_X21, software fd483321``)."""
-        i = self.info
-        sw = str(i.get("ver_sw", ""))[:8]
-        rel = i.get("ver_sw_release")
-        if isinstance(rel, int) and (rel & 0xFF) >= 64:
-            sw = f"v{(rel >> 24) & 0xFF}.{(rel >> 16) & 0xFF}.{(rel >> 8) & 0xFF} ({sw})" if sw else \
-                f"v{(rel >> 24) & 0xFF}.{(rel >> 16) & 0xFF}.{(rel >> 8) & 0xFF}"
-        parts = [str(i.get("sys_name", "?"))]
-        if "ver_hw" in i:
-            parts.append(f"on {i['ver_hw']}")
-        if sw:
-            parts.append(f"software {sw}")
-        return " ".join(parts)
-
-
-def ulog_metadata(meta: LogMetadata) -> UlogMetadata | None:
-    """The ULog metadata of a log read from ULog (or converted from one), ``None`` for any other log."""
-    def get(key: str, default: Any) -> Any:
-        raw = meta.attribute(key)
-        if raw is None:
-            return default
-        try:
-            return json.loads(raw)
-        except ValueError:
-            return default
-
-    if not any(k.startswith("ulog.") for k, _v in meta.attributes):
-        return None
-    info = get("ulog.info", {})
-    params = get("ulog.parameters", {})
-    changes = [(int(c[0]), str(c[1]), c[2]) for c in get("ulog.parameter_changes", [])
-               if isinstance(c, list) and len(c) == 3]
-    drops = [(int(d[0]), float(d[1])) for d in get("ulog.dropouts", []) if isinstance(d, list) and len(d) == 2]
-    return UlogMetadata(info if isinstance(info, dict) else {}, params if isinstance(params, dict) else {},
-                        changes, drops, meta.attribute("ulog.start_utc"))

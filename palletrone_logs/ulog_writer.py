@@ -38,9 +38,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .atomic import atomic_path
 from .errors import OutputError
 from .model import FlightLog
-from .ulog import ATTRIBUTES_INFO, CLOCK_TOPIC, GROUPS, NS_FIELD, ULOG_MAGIC, ulog_metadata
+from .ulog_meta import ulog_metadata
+from .ulog_profiles import ATTRIBUTES_INFO, CLOCK_TOPIC, GROUPS, NS_FIELD, ULOG_MAGIC
 
 NATIVE = ("ulog.info", "ulog.parameters", "ulog.parameter_changes", "ulog.dropouts")  # written as ULog messages
 INFO_CHUNK = 32000  # at most this many bytes of attribute JSON per info-multiple message (65535 at most)
@@ -248,8 +250,6 @@ def encode_topics(topics: list[UlogTopic], *, info: dict[str, Any] | None = None
 
 def write_ulog(log: FlightLog, out: str | Path, *, inputs: Iterable[str | Path | None] = ()) -> Path:
     """Write ``log`` as a ULog file ``out`` (atomically; never over one of ``inputs``); see the module docstring."""
-    from .writers import atomic_path
-
     target = Path(out)
     try:
         data = encode(log)

@@ -7,7 +7,8 @@ Sits above :mod:`palletrone_logs` and below ``ident`` / ``dashboards`` (it impor
 * :mod:`replay.blocks`: DOBs (Eq. 4, 7), pHRI wrench (Eq. 8), admittance (Eq. 5-6), PID cascades, allocation; each
   linear block has ``step`` (simulator) and ``run`` (vectorized, lfilter) sharing one set of coefficients.
 * :mod:`replay.plant`: 6-DoF rigid body with cargo, actuator lags and sensors (Eq. 1-2).
-* :mod:`replay.sim`: the closed loop of Fig. 4, step by step.
+* :mod:`replay.controller`: the controller of Fig. 4 from the blocks; :mod:`replay.sim`: the closed loop, step by step
+  (:mod:`replay.fastsim` compiled; both run a :mod:`replay.simsetup` setup).
 * :mod:`replay.analysis`: Eq. 10-14 and Fig. 5.
 
 Conventions: world NED, body FRD; time series are arrays with rows = samples, SI units.

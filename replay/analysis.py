@@ -311,8 +311,8 @@ def plot_figure5(result: dict[str, Any], directory: str | Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from palletrone_logs.atomic import atomic_path
     from palletrone_logs.errors import OutputError
-    from palletrone_logs.writers import atomic_path
 
     out = Path(directory)
     try:

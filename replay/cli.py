@@ -1,18 +1,20 @@
 """``palletrone-replay``: simulate the paper's experiments, replay the estimators over a flight, re-simulate a flight
 with other parameters, and analyse stability.
 
-Commands::
+Commands (``--help`` lists them)::
 
     palletrone-replay simulate SCENARIO -o FILE [--format mcap|db3|bag] [--seed N] [--duration S] [--set K=V ...]
     palletrone-replay simulate random --seed N -o FILE [--format mcap|db3|bag] [--layout project|generic]
     palletrone-replay estimate LOG [--topics F] [--set K=V ...] [-o OUT.parquet | --json]
     palletrone-replay whatif LOG --set K=V ... [-o OUT] [--json]
     palletrone-replay analyze [--set K=V ...] [--json] [--plots DIR]
-    palletrone-replay regress PATH... [--baselines DIR] [--update] [--junit OUT.xml]   (from ident, see _plugin)
 
 Every command takes ``--profile NAME|FILE`` (default ``paper``) and ``--set key=value`` overrides. ``estimate`` and
 ``whatif`` report physical figures, so a log failing a unit/frame quality check is refused (one line naming the file
 and the check, exit 2) unless ``--ignore-quality`` (then the failed checks are warnings).
+
+The regression on recorded flights needs the identification, so it is ``palletrone-ident regress`` (``ident``);
+``palletrone-replay regress`` only says so (one line, exit 2): this layer never imports a higher one.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from palletrone_logs import clikit, load
 from palletrone_logs.errors import OutputError
 from palletrone_logs.outputs import check_output
 from palletrone_logs.samples import default_flight
-from replay.params import ParameterError, Params, apply_overrides, load_profile
+from replay.params import ParameterError, Params, apply_overrides, load_params, load_profile
 
 PROG = "palletrone-replay"
 MAX_DURATION_S = 3600.0
@@ -36,7 +38,7 @@ MAX_DURATION_S = 3600.0
 
 
 def _params(args: argparse.Namespace, extra: Sequence[str] = ()) -> Params:
-    return apply_overrides(load_profile(args.profile), [*extra, *(args.set or [])])
+    return load_params(args.profile, [*extra, *(args.set or [])])
 
 
 def number(low: float, *, low_open: bool = False, high: float = math.inf, unit: str = "") -> Callable[[str], float]:
@@ -77,18 +79,18 @@ def _gate(log: Any, params: Params, args: argparse.Namespace) -> list[str]:
 
 
 def _common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--profile", default="paper", help="parameter profile name or TOML file (default: paper)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a parameter (repeatable)")
+    clikit.add_profile(p)
     clikit.add_debug(p)
 
 
 def build_parser() -> argparse.ArgumentParser:
     from replay.scenarios import SCENARIOS
 
-    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0] if __doc__ else None)
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0] if __doc__ else None,
+                                     epilog=f"'regress' moved to {MOVED['regress']} (it needs the identification).")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", title="commands")
 
-    p = sub.add_parser("simulate", help="closed-loop simulation of a scenario, written as a flight log")
+    p = sub.add_parser("simulate", help="simulate a scenario (or a random flight) into a log")
     p.add_argument("scenario", choices=[*SCENARIOS, "random"],
                    help="a scenario, or 'random': a flight drawn from documented ranges by --seed "
                         "(replay.randomflight)")
@@ -106,18 +108,18 @@ def build_parser() -> argparse.ArgumentParser:
                    help="keep imu and wrench_cmd at the control rate and log the other streams at HZ (smaller files)")
     _common(p)
 
-    p = sub.add_parser("estimate", help="recompute DOB, pHRI wrench (Eq. 8) and admittance reference from a log")
-    p.add_argument("log", nargs="?", help="flight log (default: the bundled sample flight)")
-    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
+    p = sub.add_parser("estimate", help="replay DOB, Eq. 8 wrench and admittance over a log")
+    clikit.add_log(p)
+    clikit.add_topics(p)
     out = p.add_mutually_exclusive_group()
     out.add_argument("-o", "--output", help="write the estimates as OUT.parquet (or .csv)")
     out.add_argument("--json", action="store_true", help="summary and deviation as JSON")
     clikit.add_ignore_quality(p)
     _common(p)
 
-    p = sub.add_parser("whatif", help="re-simulate a flight, driven by its human wrench, with changed parameters")
-    p.add_argument("log", help="flight log")
-    p.add_argument("--topics", metavar="FILE", help="TOML topic map")
+    p = sub.add_parser("whatif", help="re-simulate a flight with changed parameters")
+    clikit.add_log(p, optional=False)
+    clikit.add_topics(p)
     p.add_argument("-o", "--output", help="the re-simulated flight: .mcap/.db3/.bag (a log) or .parquet/.csv "
                                           "(trajectories side by side)")
     p.add_argument("--json", action="store_true", help="the comparison as JSON")
@@ -125,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     clikit.add_ignore_quality(p)
     _common(p)
 
-    p = sub.add_parser("analyze", help="Eq. 10-14, Fig. 5: Bode, small gain, pole check, payload limits")
+    p = sub.add_parser("analyze", help="Eq. 10-14, Fig. 5: stability and payload limits")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plots", metavar="DIR", help="write the Fig. 5 PNG plots into DIR")
     _common(p)
@@ -299,29 +301,16 @@ def handle(args: argparse.Namespace) -> int:
     return HANDLERS[args.command](args)
 
 
-PLUGIN_GROUP = "palletrone.replay_commands"
-"""Entry-point group of sub-commands that need a higher layer: ``regress`` replays, identifies and compares, so it
-lives in ``ident`` (``ident.regress:main``) and is found here by name — this layer never imports ``ident``."""
-
-
-def _plugin(name: str) -> Any:
-    from importlib.metadata import entry_points
-
-    for ep in entry_points(group=PLUGIN_GROUP):
-        if ep.name == name:
-            return ep.load()
-    return None
+MOVED = {"regress": "palletrone-ident regress"}
+"""Sub-commands that moved to another command (they need a higher layer): each prints where, and exits 2."""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
-    if args and args[0] == "regress":
-        fn = _plugin("regress")
-        if fn is None:
-            print(f"{PROG}: error: 'regress' is provided by the ident package (entry point {PLUGIN_GROUP}:regress), "
-                  "which is not installed", file=sys.stderr)
-            return clikit.EXIT_INPUT
-        return int(fn(args[1:]))
+    if args and args[0] in MOVED:
+        print(f"{PROG}: error: '{args[0]}' moved: run {MOVED[args[0]]} {' '.join(args[1:]) or '...'}".rstrip(),
+              file=sys.stderr)
+        return clikit.EXIT_INPUT
     return clikit.run(PROG, build_parser(), handle, args)
 
 

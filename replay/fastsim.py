@@ -6,7 +6,7 @@ reference steps through: the discrete ``b``/``a`` arrays of each block's :class:
 and the initial states the blocks give, PID limits, ``Allocator.A`` / ``A_pinv`` / thrust and tilt limits of the
 controller's allocator and of the plant's, the plant's mass, CoM, inertia, handle, biases and lag factors
 (``Plant.lag_factors``) per cargo segment (``Plant.reloaded``), and the per-sample inputs and sensor noise of
-:class:`~replay.sim.SimSetup`. Only the *equations* are written twice (here and in the blocks / plant), in the
+:class:`~replay.simsetup.SimSetup`. Only the *equations* are written twice (here and in the blocks / plant), in the
 same order of operations, so the two engines agree to rounding (~1e-12 relative; the tests hold them to 1e-9).
 
 Differences that are only rounding: ``J^-1`` is applied as a precomputed inverse (the reference calls
@@ -30,8 +30,9 @@ from numba.extending import overload
 from numpy.typing import NDArray
 
 from replay.blocks.lti import LinearFilter
+from replay.controller import nominal_applied_wrench
 from replay.plant import Plant
-from replay.sim import SimResult, SimSetup, nominal_applied_wrench
+from replay.simsetup import SimResult, SimSetup
 
 __all__ = ["SIGNALS", "kernel_inputs", "run_setup", "warm_up"]
 
@@ -862,6 +863,6 @@ def run_setup(setup: SimSetup) -> SimResult:
 def warm_up() -> None:
     """Compile (or load from the cache) the loop for the argument types :func:`run_setup` passes."""
     from replay.params import load_profile
-    from replay.sim import prepare
+    from replay.simsetup import prepare
 
     run_setup(prepare(load_profile("paper"), 0.002))

@@ -34,7 +34,6 @@ rates; the replay then reproduces the on-board estimate, not a filter 1e-5 off i
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -44,20 +43,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog, Stream
+from replay.clock import GAP_FACTOR as GAP_FACTOR  # the clock rule's constants, importable from here as before
+from replay.clock import SAME_RATE as SAME_RATE
+from replay.clock import FlightClock, at_rate, flight_clock
 from replay.errors import MissingStreamError
 from replay.params import Params
 
 if TYPE_CHECKING:
-    from replay.estimate import EstimateResult
+    from replay.onboard import EstimateResult
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 T = TypeVar("T")
 
-GAP_FACTOR = 5.0
-"""An IMU interval longer than this many median intervals is a gap (not part of the rate)."""
-SAME_RATE = 1e-3
-"""Relative difference below which the flight's rate is the profile's (the profile's value is kept exactly)."""
 USED_STREAMS = ("imu", "wrench_cmd", "actuators", "pose", "velocity", "human_wrench_truth", "mass_truth")
 """The streams the analyses read: cleaned once (:func:`clean`)."""
 VELOCITY_WINDOW_S = 0.15
@@ -65,83 +63,6 @@ VELOCITY_WINDOW_S = 0.15
 derivative passes ~4 Hz (−3 dB), above the estimators' 15 rad/s (2.4 Hz), and averages 30 samples of a 200 Hz
 camera (measured on ``exp3-cargo`` without its velocity stream, momentum observer fx / fy RMSE against the truth:
 0.06 s 1.95 / 1.76 N, 0.15 s 1.16 / 0.82 N, 0.25 s 1.10 / 0.70 N; with the logged velocity 1.23 / 0.88 N)."""
-
-
-# -- the clock ---------------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class FlightClock:
-    """The flight's own clock, read off the stamps of ``stream`` (``imu``).
-
-    ``rate_hz``: what the replay discretizes at (the profile's when within :data:`SAME_RATE` of it);
-    ``measured_hz``: 1 / mean interval without gaps; ``median_dt_s``; ``jitter``: std / mean of those intervals;
-    ``gaps``: how many intervals are longer than :data:`GAP_FACTOR` median intervals, ``largest_gap_s`` the longest
-    (0 without); ``profile_hz``: the profile's ``loop.rate_hz``; ``warnings``: what a user must know (another rate
-    used, gaps)."""
-
-    stream: str
-    rate_hz: float
-    measured_hz: float
-    median_dt_s: float
-    jitter: float
-    gaps: int
-    largest_gap_s: float
-    profile_hz: float
-    warnings: tuple[str, ...] = ()
-
-    @property
-    def dt_s(self) -> float:
-        return 1.0 / self.rate_hz
-
-    @property
-    def from_log(self) -> bool:
-        """Whether the replay runs at the log's rate rather than the profile's."""
-        return self.rate_hz != self.profile_hz
-
-    def to_json(self) -> dict[str, Any]:
-        return {"stream": self.stream, "rate_hz": self.rate_hz, "measured_hz": self.measured_hz,
-                "median_dt_s": self.median_dt_s, "jitter": self.jitter, "gaps": self.gaps,
-                "largest_gap_s": self.largest_gap_s, "profile_hz": self.profile_hz, "from_log": self.from_log}
-
-
-def flight_clock(t_ns: IntArray, profile_hz: float, stream: str = "imu") -> FlightClock:
-    """The clock of stamps ``t_ns`` (N,) int64 ns (strictly increasing: :func:`clean` has dropped the others)
-    against the profile's ``loop.rate_hz`` ``profile_hz`` (see the module docstring for the rule)."""
-    t = np.asarray(t_ns, dtype=np.int64)
-    if len(t) < 3:  # too few intervals to tell: the profile's rate
-        return FlightClock(stream, profile_hz, profile_hz, 1.0 / profile_hz, 0.0, 0, 0.0, profile_hz)
-    dt = np.diff(t).astype(np.float64)
-    med = float(np.median(dt))
-    gap = dt > GAP_FACTOR * med if med > 0 else np.zeros(len(dt), dtype=bool)
-    regular = dt[~gap] if (~gap).any() else dt
-    mean = float(np.mean(regular))
-    measured = 1e9 / mean if mean > 0 else profile_hz
-    jitter = float(np.std(regular) / mean) if mean > 0 else 0.0
-    warnings: list[str] = []
-    whole = float(round(measured))
-    if abs(measured / profile_hz - 1.0) <= SAME_RATE:
-        rate = float(profile_hz)
-    else:
-        rate = whole if whole >= 1.0 and abs(measured / whole - 1.0) <= SAME_RATE else float(measured)
-        warnings.append(f"{stream} recorded at {measured:.4g} Hz, not the profile's loop.rate_hz {profile_hz:g} Hz: "
-                        f"the replay's filters are discretized at the log's {rate:.6g} Hz")
-    n_gaps = int(gap.sum())
-    largest = float(dt[gap].max()) * 1e-9 if n_gaps else 0.0
-    if n_gaps:
-        worst = int(np.flatnonzero(gap)[np.argmax(dt[gap])])
-        warnings.append(f"{stream}: {n_gaps} gap(s) of more than {GAP_FACTOR:g} sample periods (the largest "
-                        f"{largest:.3f} s, {(int(t[worst]) - int(t[0])) * 1e-9:.3f} s after the start); the filters "
-                        f"step through each as one sample")
-    return FlightClock(stream, rate, measured, med * 1e-9, jitter, n_gaps, largest, float(profile_hz),
-                       tuple(warnings))
-
-
-def at_rate(params: Params, rate_hz: float) -> Params:
-    """``params`` with ``loop.rate_hz`` = ``rate_hz`` (the same object when it already is)."""
-    if params.loop.rate_hz == rate_hz:
-        return params
-    return dataclasses.replace(params, loop=dataclasses.replace(params.loop, rate_hz=float(rate_hz)))
 
 
 # -- cleaning once -----------------------------------------------------------------------------------------------------
@@ -261,6 +182,11 @@ class OnceCache:
         out: T = self.values[key]
         return out
 
+    def forget(self, which: Callable[[Any], bool]) -> None:
+        """Drop the results whose key ``which(key)`` is true (recomputed if asked again)."""
+        for key in [k for k in list(self.values) if which(k)]:
+            self.values.pop(key, None)
+
     def lock(self, key: Any) -> threading.RLock:
         with self._guard:
             lk = self._locks.get(key)
@@ -372,7 +298,7 @@ class FlightAnalysis:
     @once
     def applied(self) -> tuple[FloatArray, str]:
         """(N, 6) N, N·m body FRD: the wrench that produced each IMU sample, and its stream."""
-        from replay.estimate import applied_wrench
+        from replay.onboard import applied_wrench
 
         w, src = applied_wrench(self.log, self.params, self.t_ns)
         w.flags.writeable = False
@@ -414,6 +340,20 @@ class FlightAnalysis:
         for k in keys:
             self._cache.values.pop(k, None)
 
+    def forget_where(self, which: Callable[[Any], bool]) -> None:
+        """Drop the cached results whose key ``which(key)`` is true (e.g. every key of one kind)."""
+        self._cache.forget(which)
+
+    def replace_cached(self, key: Any, value: Any) -> None:
+        """Put ``value`` in place of the result cached under ``key`` (e.g. a leaner one once a caller has taken what
+        it needs of the rest); nothing when nothing is cached there."""
+        if key in self._cache.values:
+            self._cache.values[key] = value
+
+    def peek(self, key: Any) -> Any:
+        """The result cached under ``key`` (a :meth:`cached` key or a property's name), or ``None``: not computed."""
+        return self._cache.values.get(key)
+
 
 def _channels(s: Stream, names: tuple[str, ...]) -> FloatArray:
     """Channels ``names`` of ``s`` (N, k), read-only: a view of its data when adjacent (no copy), else a copy."""
@@ -428,6 +368,6 @@ def _channels(s: Stream, names: tuple[str, ...]) -> FloatArray:
 
 def _replay(flight: FlightAnalysis) -> EstimateResult:
     """The replay of :attr:`FlightAnalysis.replay` (one function, so that a test can count how often it runs)."""
-    from replay.estimate import replay_flight
+    from replay.onboard import replay_flight
 
     return replay_flight(flight)

@@ -52,6 +52,7 @@ __all__ = [
     "Vehicle",
     "apply_overrides",
     "available_profiles",
+    "load_params",
     "load_profile",
     "params_from_dict",
     "valid_keys",
@@ -553,3 +554,10 @@ def apply_overrides(params: Params, overrides: Iterable[str]) -> Params:
         params = _replace_path(params, key.split("."), _parse_value(value.strip(), key), "")
     _validate(params)
     return params
+
+
+def load_params(profile: str | Path = DEFAULT_PROFILE, overrides: Iterable[str] | None = ()) -> Params:
+    """A profile with ``--set`` overrides applied (``None``: none): ``apply_overrides(load_profile(profile),
+    overrides)``, what every command's ``--profile`` / ``--set`` pair means
+    (:func:`palletrone_logs.clikit.add_profile`)."""
+    return apply_overrides(load_profile(profile), overrides or ())

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from replay.errors import ReplayError
 from replay.plant import Cargo
-from replay.sim import Pulley
+from replay.simsetup import Pulley
 
 FloatArray = NDArray[np.float64]
 Profile = Callable[[FloatArray], FloatArray]  # t (N,) s -> (N, k)

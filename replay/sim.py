@@ -11,29 +11,26 @@ Per control sample k (rate ``params.loop.rate_hz``):
 
 Everything logged is a time series with rows = samples, so every block can be re-run vectorized on the log.
 
-Two engines run this loop (``simulate(..., engine=)``): :func:`run_python`, the reference, steps the blocks and
-:class:`~replay.plant.Plant` in Python (~1 ms per sample); :mod:`replay.fastsim` is the same loop compiled with numba
-(~0.5 µs per sample), its coefficients read from the same block objects. Both consume one :class:`SimSetup` (inputs as
-arrays, sensor noise drawn up front), so they agree to rounding, noise included.
+Two engines run this loop (``simulate(..., engine=)``): :func:`run_python`, the reference, steps the blocks
+(:class:`~replay.controller.Controller`) and :class:`~replay.plant.Plant` in Python (~1 ms per sample);
+:mod:`replay.fastsim` is the same loop compiled with numba (~0.5 µs per sample), its coefficients read from the same
+block objects. Both consume one :class:`~replay.simsetup.SimSetup` (inputs as arrays, sensor noise drawn up front), so
+they agree to rounding, noise included. This module is the dispatcher and the reference engine; the compiled engine
+imports only :mod:`replay.controller` and :mod:`replay.simsetup`, never this module.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
-from typing import NamedTuple
+from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
-from replay.blocks.admittance import AdmittanceBlock, AdmittanceState
-from replay.blocks.allocation import Allocator
-from replay.blocks.dob import RotationalDob, TranslationalDob, compensate
-from replay.blocks.pid import CascadeState, RotationalCascade, TranslationalCascade
-from replay.blocks.wrench import phri_wrench
+from replay.controller import Controller, ControllerState, nominal_applied_wrench
 from replay.params import Params
-from replay.plant import Cargo, Measurement, Plant, PlantState, SensorNoise
+from replay.plant import Cargo, PlantState
 from replay.rotations import euler_from_matrix, matrix_from_quat
+from replay.simsetup import HumanInput, Pulley, SimResult, SimSetup, input_array, prepare
 
 __all__ = [
     "ENGINES",
@@ -51,154 +48,6 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
-HumanInput = Callable[[float], ArrayLike] | ArrayLike | None
-
-
-class ControllerState(NamedTuple):
-    tdob: FloatArray
-    rdob: FloatArray
-    admittance: AdmittanceState
-    translational: CascadeState
-    rotational: CascadeState
-    wrench_applied: FloatArray  # (6,) N, N m body FRD: wrench of the previous (saturated) command
-
-
-@dataclass(frozen=True)
-class Controller:
-    """The pHRI controller of Fig. 4 assembled from the blocks. ``admittance=False`` holds the reference."""
-
-    tdob: TranslationalDob
-    rdob: RotationalDob
-    admittance_block: AdmittanceBlock
-    translational: TranslationalCascade
-    rotational: RotationalCascade
-    allocator: Allocator
-    handle_arm: float
-    admittance: bool = True
-
-    @classmethod
-    def from_params(cls, params: Params, *, admittance: bool = True) -> Controller:
-        return cls(
-            TranslationalDob.from_params(params),
-            RotationalDob.from_params(params),
-            AdmittanceBlock.from_params(params),
-            TranslationalCascade.from_params(params),
-            RotationalCascade.from_params(params),
-            Allocator.from_geometry(params.vehicle.rotors),
-            params.nominal.handle_arm,
-            admittance,
-        )
-
-    def initial_state(self, origin: ArrayLike, wrench_applied: ArrayLike) -> ControllerState:
-        """``origin`` (4,) = reference (x, y, z) m world NED and yaw rad; ``wrench_applied`` (6,) at start."""
-        return ControllerState(
-            self.tdob.initial_state(),
-            self.rdob.initial_state(),
-            self.admittance_block.initial_state(origin),
-            self.translational.initial_state(),
-            self.rotational.initial_state(),
-            np.asarray(wrench_applied, dtype=float),
-        )
-
-    def step(self, state: ControllerState, meas: Measurement) -> tuple[ControllerState, dict[str, FloatArray]]:
-        """One control sample; returns the new state and the named signals of this sample (see :class:`SimResult`)."""
-        u_tdob = TranslationalDob.inputs(meas.f_imu, state.wrench_applied[:3])
-        u_rdob = RotationalDob.inputs(meas.gyro, state.wrench_applied[3:])
-        s_t, e_f = self.tdob.step(state.tdob, u_tdob)
-        s_r, e_t = self.rdob.step(state.rdob, u_rdob)
-        w_hat = phri_wrench(e_f, e_t, self.handle_arm)  # Eq. (8)
-        u_adm = np.concatenate([w_hat if self.admittance else np.zeros(4), meas.euler[2:3]])
-        s_a, ref = self.admittance_block.step(state.admittance, u_adm)
-        u_tc = np.concatenate([ref[:3], meas.position, meas.velocity, meas.euler])
-        s_tc, y_tc = self.translational.step(state.translational, u_tc)
-        u_rc = np.concatenate([ref[3:4], meas.euler, meas.gyro])
-        s_rc, y_rc = self.rotational.step(state.rotational, u_rc)
-        wrench_cmd = np.concatenate([compensate(y_tc[6:9], e_f), compensate(y_rc[3:6], e_t)])  # Eq. (4)
-        alloc = self.allocator.inverse(wrench_cmd)
-        applied = self.allocator.applied(alloc)[0]
-        signals = {
-            "u_tdob": u_tdob,
-            "u_rdob": u_rdob,
-            "e_f_hat": e_f,
-            "e_t_hat": e_t,
-            "w_hat": w_hat,
-            "u_admittance": u_adm,
-            "reference": ref,
-            "u_translational": u_tc,
-            "y_translational": y_tc,
-            "u_rotational": u_rc,
-            "y_rotational": y_rc,
-            "wrench_cmd": wrench_cmd,
-            "wrench_applied": applied,
-            "thrust_cmd": alloc.thrust[0],
-            "tilt_cmd": alloc.tilt[0],
-            "saturated": alloc.saturated.astype(float),
-        }
-        return ControllerState(s_t, s_r, s_a, s_tc, s_rc, applied), signals
-
-
-@dataclass(frozen=True)
-class SimResult:
-    """Simulation log. ``t`` (N,) s; ``signals[name]`` (N, k) per controller signal (see ``Controller.step``), plus
-    ``"position"``/``"velocity"`` (N, 3) true CoM, world NED; ``"euler"`` (N, 3) rad true; ``"omega"`` (N, 3) rad/s;
-    ``"human"`` (N, 6) N, N m body FRD; ``"external"`` (N, 3) N world NED at the CoM (wind, tether);
-    ``"tension"`` (N, 1) N; ``"mass"`` (N, 1) kg and ``"com"`` (N, 3) m body FRD (truth, cargo included); actual
-    rotor ``"thrust"`` (N, 4) N and ``"tilt"`` (N, 4) rad; measured ``"f_imu"``, ``"gyro"``, ``"meas_euler"``,
-    ``"meas_position"``, ``"meas_velocity"``. Row k holds the signals computed at ``t[k]``. The numba engine returns
-    the signals it stores as disjoint views of one row-per-step buffer and assembles the others — the blocks' packed
-    inputs, what follows exactly from stored signals (``w_hat``, ``wrench_cmd``, ``external``, ``gyro``,
-    ``meas_euler``), the pose-frame signals and ``human``, ``mass``, ``com`` — on first access
-    (``replay.fastsim.DERIVED``, ``FRAMES``), equal bit for bit: a read-only mapping either way."""
-
-    t: FloatArray
-    signals: Mapping[str, FloatArray]
-    plant: Plant
-
-    def signal(self, name: str) -> FloatArray:
-        """``signals[name]`` for a caller that reads it once: a signal the numba engine assembles on first access is
-        returned without being kept in the result (the same numbers), so a whole flight log built from the result
-        does not hold ~150 MB of such signals twice on a 10-minute run."""
-        peek = getattr(self.signals, "peek", None)
-        out: FloatArray = peek(name) if peek is not None else self.signals[name]
-        return out
-
-
-def input_array(signal: HumanInput, n: int, dt: float, width: int, name: str = "input") -> FloatArray:
-    """``signal`` (``None``, a function ``t -> (width,)`` evaluated at ``t = k dt``, or an array with at least ``n``
-    rows) as an (n, width) array: the per-sample values both engines consume."""
-    if signal is None:
-        return np.zeros((n, width))
-    if callable(signal):
-        rows = [np.asarray(signal(k * dt), dtype=float) for k in range(n)]
-        out = np.array(rows, dtype=float).reshape(n, width) if n else np.zeros((0, width))
-    else:
-        arr = np.asarray(signal, dtype=float)
-        if arr.ndim != 2 or arr.shape[1] != width or arr.shape[0] < n:
-            raise ValueError(f"{name}: expected an array of shape ({n}, {width}) (one row per sample), got {arr.shape}")
-        out = arr[:n]
-    return np.ascontiguousarray(out, dtype=float)
-
-
-@dataclass(frozen=True)
-class Pulley:
-    """A weight on a tether over a pulley (experiment 2, Fig. 8a): the tether pulls the CoM along ``direction``
-    (world NED unit vector) with tension ``T = m_w (g - a_w)`` while the weight, released from ``drop`` m, falls
-    (its fall ``a_w`` is the vehicle's acceleration along ``direction``); once it has fallen ``drop`` m it rests on
-    the ground and the tether goes slack (``T = 0``). The acceleration is the previous step's (explicit coupling)."""
-
-    mass: float = 1.0
-    drop: float = 0.73
-    direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
-
-
-def nominal_applied_wrench(params: Params) -> FloatArray:
-    """The wrench the controller assumes was applied before its first sample: the allocated nominal hover wrench
-    ``(0, 0, -m_bar g, 0, 0, 0)`` through inverse and forward allocation. A replay computes it from the parameters
-    alone, so an offline replay of a simulated log reproduces the on-board estimates exactly."""
-    alloc = Allocator.from_geometry(params.vehicle.rotors)
-    res = alloc.inverse(np.array([0.0, 0.0, -params.nominal.mass * params.vehicle.gravity, 0.0, 0.0, 0.0]))
-    w: FloatArray = alloc.applied(res)[0]
-    return w
 
 
 ENGINES = ("auto", "python", "numba")
@@ -215,57 +64,6 @@ def resolve_engine(engine: str) -> str:
             return "python"
         return "numba"
     return engine
-
-
-@dataclass(frozen=True)
-class SimSetup:
-    """Everything a closed-loop run consumes, prepared once for both engines: the initial plant and controller
-    (the single source of every coefficient), per-sample inputs ``human`` (n, 6) and ``external`` (n, 3), cargo
-    events as (sample, cargo) sorted by sample, and the sensor noise drawn up front (``Plant.sample_noise``)."""
-
-    params: Params
-    plant: Plant
-    controller: Controller
-    n: int
-    dt: float
-    human: FloatArray
-    external: FloatArray
-    events: tuple[tuple[int, Cargo | None], ...]
-    pulley: Pulley | None
-    noise: SensorNoise
-
-
-def prepare(
-    params: Params,
-    duration: float,
-    *,
-    human: HumanInput = None,
-    cargo: Cargo | None = None,
-    cargo_events: Sequence[tuple[float, Cargo | None]] = (),
-    external: HumanInput = None,
-    pulley: Pulley | None = None,
-    seed: int = 0,
-    ideal_sensors: bool = False,
-    admittance: bool = True,
-) -> SimSetup:
-    """The :class:`SimSetup` of :func:`simulate`'s arguments."""
-    plant = Plant.from_params(params, cargo, ideal_sensors=ideal_sensors)
-    ctrl = Controller.from_params(params, admittance=admittance)
-    n = round(duration * params.loop.rate_hz)
-    dt = params.loop.dt
-    events = tuple(sorted(((round(t / dt), c) for t, c in cargo_events), key=lambda e: e[0]))
-    return SimSetup(
-        params,
-        plant,
-        ctrl,
-        n,
-        dt,
-        input_array(human, n, dt, 6, "human"),
-        input_array(external, n, dt, 3, "external"),
-        events,
-        pulley,
-        plant.sample_noise(np.random.default_rng(seed), n),
-    )
 
 
 def simulate(

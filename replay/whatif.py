@@ -113,8 +113,8 @@ class WhatIfResult:
             write(to_flight_log(self.changed, self.params, name="whatif", t0_ns=int(self.t_ns[0])), path,
                   inputs=inputs)
         else:
+            from palletrone_logs.atomic import atomic_path
             from palletrone_logs.tabular import write_parquet
-            from palletrone_logs.writers import atomic_path
 
             with atomic_path(path, inputs=inputs) as tmp:
                 if suffix == ".parquet":

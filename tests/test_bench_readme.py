@@ -62,8 +62,9 @@ def test_every_script_names_its_block_and_packages_and_rewrites_it() -> None:
         packages = LAYERS if consts.get("PACKAGES") == "LAYERS" else consts.get("PACKAGES")
         assert isinstance(packages, tuple) and packages and set(packages) <= set(LAYERS), (script, packages)
         src = (BENCH / f"{script}.py").read_text(encoding="utf-8")
-        assert "add_readme_option(ap)" in src, script
-        assert re.search(r"write_readme\(args\.readme, README_BLOCK, ", src), script
+        assert "add_readme_option(ap)" in src or "output_options(ap" in src, script
+        writes = r"write_readme\(args\.readme, README_BLOCK, |write_table\(\w+, args, README_BLOCK\)"  # or _common's
+        assert re.search(writes, src), script
         assert "Provenance.start(__file__, argv, PACKAGES" in src and "prov.finish()" in src, script
 
 

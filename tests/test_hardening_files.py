@@ -20,7 +20,8 @@ import pandas as pd
 import pytest
 
 from palletrone_logs import OutputError, UnknownFormatError, detect, load
-from palletrone_logs.writers import atomic_path, write
+from palletrone_logs.atomic import atomic_path
+from palletrone_logs.writers import write
 from tests.conftest import synthetic_flight
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,8 +110,8 @@ WRITERS: list[tuple[str, Main, Callable[[dict[str, Path], Path, Path], list[str]
                                                             "--screenshot", str(out), "--no-progress"], "shot.png"),
     ("ident-regress", _regress_main, lambda lg, out, b: [str(lg["mcap"]), "--baselines", str(b), "--junit",
                                                          str(out)], "j.xml"),
-    ("replay-regress", _replay_main, lambda lg, out, b: ["regress", str(lg["mcap"]), "--baselines", str(b),
-                                                         "--junit", str(out)], "j.xml"),
+    ("ident-cli-regress", _ident_main, lambda lg, out, b: ["regress", str(lg["mcap"]), "--baselines", str(b),
+                                                           "--junit", str(out)], "j.xml"),
     ("compare", _ident_main, lambda lg, out, b: ["compare", str(lg["mcap"]), "-o", str(out)], "c.parquet"),
 ]
 

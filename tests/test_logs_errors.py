@@ -186,7 +186,7 @@ def test_flipped_byte_under_a_chunk_crc(tmp_path: Path, written: dict[str, Path]
     """An MCAP whose chunks carry CRCs (the mcap library's writer): the same flip is refused, never loaded."""
     from mcap.writer import CompressionType
 
-    from tests.fuzz.harness import _rewrite_mcap
+    from tests.fuzz.harness.seeds import _rewrite_mcap
 
     f = _rewrite_mcap(written["mcap"], tmp_path / "crc.mcap", compression=CompressionType.NONE)
     log = load(f)

@@ -10,7 +10,7 @@ estimators of a comparison still run.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from palletrone_logs import FlightLog
+from palletrone_logs.model import Stream
 from replay.errors import MissingStreamError, ReplayError
 from replay.estimate import hold
 from replay.flight import FlightAnalysis
@@ -127,22 +128,49 @@ class FlightInputs:
 
     # -- pose and velocity (held onto the IMU stamps) ---------------------------------------------------------------
     @cached_property
-    def _pose(self) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+    def _pose_stream(self) -> Stream:
         log = self.log
         if "pose" not in log or not log["pose"].has("x", "y", "z", "qw", "qx", "qy", "qz") or len(log["pose"]) == 0:
             raise MissingStreamError(f"{self.source}: needs stream 'pose' (x, y, z, qw..qz) for this estimator's "
                                      f"model; the log has {list(log)}")
-        p = log["pose"]
+        return log["pose"]
+
+    def _held_pose(self, a: int, b: int) -> tuple[FloatArray, FloatArray]:
+        """The position (b - a, 3) m world NED and unit quaternion (b - a, 4) of the last pose sample at the IMU
+        stamps ``a`` … ``b`` - 1 (row by row: a window's rows equal the whole flight's)."""
+        p = self._pose_stream
         pt = np.asarray(p.t_ns)
-        pos = hold(pt, p.columns("x", "y", "z"), self.t_ns)
-        q = hold(pt, p.columns("qw", "qx", "qy", "qz"), self.t_ns)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        t = self.t_ns[a:b]
+        pos = hold(pt, p.columns("x", "y", "z"), t)
+        q = hold(pt, p.columns("qw", "qx", "qy", "qz"), t)
+        return pos, q / np.linalg.norm(q, axis=1, keepdims=True)
+
+    @cached_property
+    def _pose(self) -> tuple[FloatArray, FloatArray, NDArray[np.bool_]]:
+        if "_quat" in self.__dict__:
+            return self._held_pose(0, self.n)[0], self._quat, self.pose_new
+        pos, q = self._held_pose(0, self.n)
+        self.__dict__["_quat"] = q  # one quaternion array for the rotation and the pose
+        return pos, q, self.pose_new
+
+    @cached_property
+    def _quat(self) -> FloatArray:
+        """(N, 4) the held pose's unit quaternion ``qw qx qy qz`` at each IMU stamp (the rotation's, without the
+        position: ~14 MB less for 10 minutes at 1 kHz where only the attitude is needed)."""
+        if "_pose" in self.__dict__:
+            return self._pose[1]
+        return self._held_pose(0, self.n)[1]
+
+    @cached_property
+    def pose_new(self) -> NDArray[np.bool_]:
+        """(N,) True where a new pose sample arrived since the previous IMU stamp."""
+        pt = np.asarray(self._pose_stream.t_ns)
         # a new pose sample reached the estimator at IMU sample k if one is stamped in (t_{k-1}, t_k]
         idx = np.searchsorted(pt, self.t_ns, side="right")
-        new = np.diff(np.concatenate([[0], idx])) > 0
-        return pos, q, new
+        new: NDArray[np.bool_] = np.diff(np.concatenate([[0], idx])) > 0
+        return new
 
-    POSE_CACHES = ("_pose", "rotation", "euler", "velocity")
+    POSE_CACHES = ("_pose", "_quat", "rotation", "euler", "velocity", "_yaw")
     """The cached pose-derived inputs, held onto the IMU stamps (~60 MB for 10 minutes at 1 kHz)."""
 
     def release_pose(self) -> None:
@@ -156,16 +184,11 @@ class FlightInputs:
         """(N, 3) m, world NED, the last pose sample at each IMU stamp."""
         return self._pose[0]
 
-    @property
-    def pose_new(self) -> NDArray[np.bool_]:
-        """(N,) True where a new pose sample arrived since the previous IMU stamp."""
-        return self._pose[2]
-
     @cached_property
     def rotation(self) -> Rotations:
         """G_R_B (body FRD -> world NED) of the held pose quaternion at each IMU stamp: (N, 3, 3) matrices made a
         piece at a time (:class:`Rotations`), not held for the whole flight (43 MB for 10 minutes at 1 kHz)."""
-        return Rotations(self._pose[1])
+        return Rotations(self._quat)
 
     @cached_property
     def euler(self) -> FloatArray:
@@ -175,6 +198,42 @@ class FlightInputs:
             e[a:b] = euler_from_matrix(R)
         e[:, 2] = np.unwrap(e[:, 2])
         return e
+
+    @cached_property
+    def _yaw(self) -> FloatArray:
+        """(N,) rad, the held pose's ZYX yaw, unwrapped over the flight (:attr:`euler`'s third column)."""
+        if "euler" in self.__dict__:
+            return np.asarray(self.euler[:, 2])
+        y = np.empty(self.n)
+        for a in range(0, self.n, PIECE):
+            b = min(self.n, a + PIECE)
+            y[a:b] = euler_from_matrix(matrix_from_quat(self._quat_rows(a, b)))[:, 2]
+        out: FloatArray = np.unwrap(y)
+        return out
+
+    def _quat_rows(self, a: int, b: int) -> FloatArray:
+        if "_quat" in self.__dict__:
+            return self._quat[a:b]
+        return self._pose[1][a:b] if "_pose" in self.__dict__ else self._held_pose(a, b)[1]
+
+    def position_rows(self, a: int, b: int) -> FloatArray:
+        """:attr:`position`'s rows ``a`` … ``b`` - 1 (b - a, 3) m world NED, equal to the whole flight's, without
+        holding the whole flight's pose when it is not held yet (the UKF's window by window, issue 12)."""
+        return self._pose[0][a:b] if "_pose" in self.__dict__ else self._held_pose(a, b)[0]
+
+    def euler_rows(self, a: int, b: int) -> FloatArray:
+        """:attr:`euler`'s rows ``a`` … ``b`` - 1 (b - a, 3) rad, equal to the whole flight's, without holding the
+        whole flight's (only its unwrapped yaw (N,)) when it is not held yet."""
+        if "euler" in self.__dict__:
+            return self.euler[a:b]
+        e = euler_from_matrix(matrix_from_quat(self._quat_rows(a, b)))
+        e[:, 2] = self._yaw[a:b]
+        return e
+
+    def first_rotation(self) -> FloatArray:
+        """(3, 3) G_R_B of the held pose at the first IMU stamp (``rotation[0]``, without holding the flight's)."""
+        out: FloatArray = matrix_from_quat(self._quat_rows(0, 1))[0]
+        return out
 
     @cached_property
     def velocity(self) -> FloatArray:
@@ -249,6 +308,37 @@ class FlightInputs:
 PIECE = 1 << 16  # samples per piece of the rotations (a few MB of matrices at a time)
 
 
+class Rows:
+    """(n, k) rows made on demand by ``make(a, b)`` -> (b - a, k): ``R[a:b]``, ``R[i]`` (k,), ``len(R)`` and
+    ``np.asarray(R)`` (the whole (n, k), made then) — an input a loop takes a window at a time, not held whole."""
+
+    def __init__(self, n: int, k: int, make: Callable[[int, int], FloatArray]) -> None:
+        self.n, self.k, self.make = n, k, make
+
+    def __len__(self) -> int:
+        return self.n
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.n, self.k
+
+    def __getitem__(self, idx: int | slice) -> FloatArray:
+        if isinstance(idx, slice):
+            a, b, step = idx.indices(self.n)
+            return self.make(a, max(a, b)) if step == 1 else self.make(0, self.n)[idx]
+        i = idx + self.n if idx < 0 else idx
+        if not 0 <= i < self.n:
+            raise IndexError(f"row {idx} of {self.n}")
+        row: FloatArray = self.make(i, i + 1)[0]
+        return row
+
+    def __array__(self, dtype: object = None, copy: object = None) -> FloatArray:
+        out = self.make(0, self.n)
+        if dtype is not None:
+            out = np.asarray(out, dtype=dtype)  # type: ignore[call-overload]
+        return out
+
+
 class Rotations:
     """G_R_B (body FRD -> world NED) of ``q`` (N, 4) unit quaternions ``qw qx qy qz``, as (3, 3) matrices made on
     demand: ``R[k]`` (3, 3), ``R[a:b]`` (b - a, 3, 3), :meth:`pieces` for the whole flight piece by piece."""
@@ -269,25 +359,26 @@ class Rotations:
             yield a, b, matrix_from_quat(self.q[a:b])
 
 
-def _rotate(rotation: FloatArray | Rotations, v: FloatArray, spec: str) -> FloatArray:
+def _rotate(rotation: FloatArray | Rotations, v: FloatArray, spec: str, out: FloatArray | None) -> FloatArray:
     if not isinstance(rotation, Rotations):
-        out: FloatArray = np.einsum(spec, rotation, v)
-        return out
-    res = np.empty((len(v), 3))
+        res: FloatArray = np.einsum(spec, rotation, v, out=out)
+        return res
+    res = np.empty((len(v), 3)) if out is None else out
     for a, b, R in rotation.pieces():
         res[a:b] = np.einsum(spec, R, v[a:b])
     return res
 
 
-def to_body(rotation: FloatArray | Rotations, v_world: FloatArray) -> FloatArray:
-    """``R^T v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) world NED vectors -> (N, 3) body FRD."""
-    return _rotate(rotation, v_world, "nji,nj->ni")
+def to_body(rotation: FloatArray | Rotations, v_world: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``R^T v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) world NED vectors -> (N, 3) body FRD (into
+    ``out`` (N, 3) when given)."""
+    return _rotate(rotation, v_world, "nji,nj->ni", out)
 
 
-def to_world(rotation: FloatArray | Rotations, v_body: FloatArray) -> FloatArray:
-    """``R v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) body FRD vectors -> (N, 3) world NED."""
-    out: FloatArray = _rotate(rotation, v_body, "nij,nj->ni")
-    return out
+def to_world(rotation: FloatArray | Rotations, v_body: FloatArray, out: FloatArray | None = None) -> FloatArray:
+    """``R v``: (N, 3, 3) G_R_B (or :class:`Rotations`) and (N, 3) body FRD vectors -> (N, 3) world NED (into
+    ``out`` (N, 3) when given)."""
+    return _rotate(rotation, v_body, "nij,nj->ni", out)
 
 
 def rms_diff(a: FloatArray, b: FloatArray, rows: BoolArray) -> FloatArray:

@@ -29,10 +29,14 @@ from .base import EstimatorError, EstimatorOutput, FlightInputs, to_body, to_wor
 FloatArray = NDArray[np.float64]
 
 
-def observe_python(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> FloatArray:
-    """The observer stepped in Python: momentum ``p`` (N, k), known force/torque ``u`` (N, k), ``gain`` (k,) rad/s,
-    ``dt`` s -> ``ŵ`` (N, k) in the units of ``u``."""
+def observe_python(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float,
+                   scale: FloatArray | None = None) -> FloatArray:
+    """The observer stepped in Python: momentum ``scale * p`` (N, k) (``scale`` (k,), default ones: e.g. the mass
+    and a velocity, not their (N, k) product), known force/torque ``u`` (N, k), ``gain`` (k,) rad/s, ``dt`` s ->
+    ``ŵ`` (N, k) in the units of ``u``."""
     n, k = p.shape
+    if scale is not None:
+        p = scale * p
     out = np.zeros((n, k))
     integral = np.zeros(k)
     w = np.zeros(k)
@@ -44,8 +48,9 @@ def observe_python(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) ->
 
 
 @njit(cache=True, nogil=True)
-def _observe(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> FloatArray:  # pragma: no cover - jit
-    n, k = p.shape
+def _observe(x: FloatArray, scale: FloatArray, u: FloatArray, gain: FloatArray,
+             dt: float) -> FloatArray:  # pragma: no cover - jit
+    n, k = x.shape
     out = np.zeros((n, k))
     integral = np.zeros(k)
     w = np.zeros(k)
@@ -53,14 +58,17 @@ def _observe(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> Float
         for j in range(k):
             integral[j] += dt * (u[i, j] + w[j])
         for j in range(k):
-            w[j] = gain[j] * (p[i, j] - p[0, j] - integral[j])
+            w[j] = gain[j] * (scale[j] * x[i, j] - scale[j] * x[0, j] - integral[j])  # p = scale x, as numpy's
             out[i, j] = w[j]
     return out
 
 
-def observe_numba(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> FloatArray:
+def observe_numba(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float,
+                  scale: FloatArray | None = None) -> FloatArray:
     """:func:`observe_python` as a compiled loop (same arguments, same result to rounding)."""
-    out: FloatArray = _observe(np.ascontiguousarray(p, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+    s = np.ones(p.shape[1]) if scale is None else np.ascontiguousarray(scale, dtype=np.float64)
+    out: FloatArray = _observe(np.ascontiguousarray(p, dtype=np.float64), s,
+                               np.ascontiguousarray(u, dtype=np.float64),
                                np.ascontiguousarray(gain, dtype=np.float64), float(dt))
     return out
 
@@ -68,6 +76,17 @@ def observe_numba(p: FloatArray, u: FloatArray, gain: FloatArray, dt: float) -> 
 def warm_up() -> None:
     """Compile (or load from numba's cache) the loop."""
     observe_numba(np.zeros((3, 3)), np.zeros((3, 3)), np.ones(3), 1e-3)
+
+
+def _cross_jw(w: FloatArray, J: FloatArray) -> FloatArray:
+    """``ω × J̄ω`` (N, 3) N·m body FRD of the rates ``w`` (N, 3) rad/s body FRD and the diagonal inertia ``J`` (3,)
+    kg·m²: ``np.cross(w, J * w)`` to the bit (its products and differences, in its order), with (N,) temporaries
+    instead of its (N, 3) ones (~55 MB less for 10 minutes at 1 kHz: the review's peak memory, issue 12)."""
+    out = np.empty_like(w)
+    for i, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):  # cp_i = w_a (J w)_b - w_b (J w)_a
+        np.multiply(w[:, a], J[b] * w[:, b], out=out[:, i])
+        out[:, i] -= w[:, b] * (J[a] * w[:, a])
+    return out
 
 
 def momentum_estimate(inp: FlightInputs, engine: str = "numba", name: str = "momentum") -> EstimatorOutput:
@@ -81,19 +100,16 @@ def momentum_estimate(inp: FlightInputs, engine: str = "numba", name: str = "mom
     # each temporary (N, 3) freed as soon as it is used (~14 MB apiece on a 10-minute 1 kHz flight)
     u_f = to_world(R, inp.applied[:, :3])
     u_f[:, 2] += m * inp.gravity  # R F_p + m̄ g e_z, world NED (Eq. 1)
-    p_f = m * v
-    w_f = run(p_f, u_f, inp.translational_cutoffs, dt)  # world NED
-    del u_f, p_f
-    w = inp.gyro
-    p_t = J * w
-    u_t = inp.applied[:, 3:] - np.cross(w, p_t)  # T_p - ω × J̄ω, body FRD (Eq. 1)
-    w_t = run(p_t, u_t, inp.rotational_cutoffs, dt)
-    del p_t, u_t
+    w_f = run(v, u_f, inp.translational_cutoffs, dt, np.full(3, m))  # world NED, p = m̄ v (no (N, 3) product)
+    del u_f
     wrench = np.empty((inp.n, 6))
-    wrench[:, :3] = to_body(R, w_f)
+    to_body(R, w_f, out=wrench[:, :3])
     del w_f
-    wrench[:, 3:] = w_t
-    del w_t
+    w = inp.gyro
+    u_t = _cross_jw(w, J)
+    np.subtract(inp.applied[:, 3:], u_t, out=u_t)  # T_p - ω × J̄ω, body FRD (Eq. 1)
+    wrench[:, 3:] = run(w, u_t, inp.rotational_cutoffs, dt, J)  # p = J̄ ω
+    del u_t
     seconds = time.perf_counter() - t0
     human = phri_wrench(wrench[:, :3], wrench[:, 3:], inp.handle_arm)  # Eq. (8)
     return EstimatorOutput(name, inp.t_ns, wrench, human, seconds,

@@ -480,12 +480,14 @@ def noise_cutoff_hz(x: FloatArray, fs: float, fit_s: float = CUTOFF_FIT_S) -> fl
     return float(np.clip(fc, lo, min(hi, 0.45 * fs)))
 
 
-def _filtfilt(sos: FloatArray, x: FloatArray) -> FloatArray:
+def _filtfilt(sos: FloatArray, x: FloatArray, out: FloatArray | None = None) -> FloatArray:
     """``sosfiltfilt`` with the second-order sections ``sos`` (S, 6) of ``x`` (N, k) along its rows (any unit and
-    frame), a channel at a time on contiguous copies: (N, k), same unit and frame."""
+    frame), a channel at a time on contiguous copies: (N, k), same unit and frame, written into ``out`` (N, k) when
+    given (e.g. columns of a wider array: no (N, k) copy)."""
     from scipy.signal import sosfiltfilt
 
-    out = np.empty_like(x)
+    if out is None:
+        out = np.empty_like(x)
     for j in range(x.shape[1]):
         out[:, j] = sosfiltfilt(sos, np.ascontiguousarray(x[:, j]))
     return out
@@ -509,8 +511,9 @@ def _zero_phase(inp: FlightInputs, name: str) -> EstimatorOutput:
     fs = 1.0 / flight.clock.dt_s
     fc_f = noise_cutoff_hz(res.force, fs)
     fc_t = noise_cutoff_hz(res.torque, fs)
-    wrench = np.column_stack([_filtfilt(butter(2, fc_f, fs=fs, output="sos"), res.force),
-                              _filtfilt(butter(2, fc_t, fs=fs, output="sos"), res.torque)])
+    wrench = np.empty((len(res.force), 6))
+    _filtfilt(butter(2, fc_f, fs=fs, output="sos"), res.force, wrench[:, :3])
+    _filtfilt(butter(2, fc_t, fs=fs, output="sos"), res.torque, wrench[:, 3:])
     human, split = human_without_disturbances(wrench, flight)  # a gust or a tether is not the person's push
     edge = np.zeros(len(inp.t_ns))
     k = min(len(edge), round(EDGE_S * fs))
@@ -786,3 +789,46 @@ def human_without_disturbances(wrench: FloatArray, flight: FlightAnalysis) -> tu
     human = np.array(wrench[:, [0, 1, 2, 5]])
     human[split.moved, :3] = 0.0
     return human, split
+
+
+RESIDUAL_CACHES = ("actuator_wrench", "angular_acceleration", "inertia_torque_sources")
+"""What the identification's signals (:class:`ident.mass.FlightSignals`) keep for the post-flight residual and the
+inertia: (N, 6) and (N, 3) arrays (~45 MB for 10 minutes at 1 kHz)."""
+
+
+def release_residual(flight: FlightAnalysis) -> None:
+    """Forget the post-flight residual (:func:`residual_of`) and what the identification's signals derived for it
+    (:data:`RESIDUAL_CACHES`; ~75 MB for 10 minutes at 1 kHz), each recomputed — the same — if asked again. For a
+    caller that has what it needs from them (the review, once the identification and the best estimate are done:
+    issue 12's peak); the mass segments, the event timeline and the best estimate stay."""
+    flight.forget("ident.postflight.residual")
+    signals = flight.peek("ident.flight_signals")
+    if signals is not None:
+        signals.cache.forget(lambda key: isinstance(key, tuple) and bool(key) and key[0] in RESIDUAL_CACHES)
+
+
+def release_estimates(flight: FlightAnalysis) -> None:
+    """Forget every full-rate estimate and input the comparison and the identification hold in ``flight``'s cache:
+    the zero-phase (best) estimates, the estimators' inputs, the identification's signals, the applied wrench and
+    the post-flight residual (~200 MB for 10 minutes at 1 kHz), each recomputed — the same — if asked again. The
+    replay, the mass segments and the event timeline stay. For a caller that has taken what it shows (the review,
+    once its comparison is done)."""
+    release_residual(flight)
+    flight.forget("ident.flight_signals", "ident.estimators.inputs", "applied")
+    flight.forget_where(lambda key: isinstance(key, tuple) and bool(key) and key[0] in ("ident.zero_phase",
+                                                                                         "ident.best"))
+
+
+def keep_human_only(flight: FlightAnalysis, name: str = "zero-phase") -> None:
+    """The cached output of the post-flight estimate ``name`` (:func:`zero_phase_estimate`, the best estimate) made
+    lean: its external wrench dropped (an empty (0, 6) array; ~27 MB for 10 minutes at 1 kHz), its human wrench and
+    flags kept — what the comparison's figures need. For a caller that has taken what it shows of the external wrench
+    (the review: its best thinned, before the comparison runs). Asked again, it is this lean output."""
+    from dataclasses import replace
+
+    lean: dict[int, EstimatorOutput] = {}  # one lean output for the keys that share one
+    for key in (("ident.zero_phase", name), ("ident.best", name)):
+        out = flight.peek(key)
+        if isinstance(out, EstimatorOutput) and len(out.wrench):
+            flight.replace_cached(key, lean.setdefault(id(out), replace(out, wrench=np.empty((0, 6)))))
+

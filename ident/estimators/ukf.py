@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 
 from replay.blocks.wrench import phri_wrench
 
-from .base import EstimatorError, EstimatorOutput, FlightInputs
+from .base import EstimatorError, EstimatorOutput, FlightInputs, Rows
 from .kf import white_var
 
 FloatArray = NDArray[np.float64]
@@ -429,7 +429,8 @@ class UkfSetup:
     """Everything a run needs: prior ``x0`` (n,), ``P0``, ``Q`` (n, n), ``R_imu`` (6, 6), ``R_full`` (12, 12), the
     inputs ``u`` (N, 6) N, N·m body FRD, the measurements — ``f_imu`` (N, 3) m/s² and ``gyro`` (N, 3) rad/s body
     FRD (:attr:`z_imu`), ``position`` (N, 3) m world NED and ``euler`` (N, 3) rad ZYX (:attr:`z_pose`) —,
-    ``pose_new`` (N,) and the model constants. The arrays are the flight's own (no copies of the whole flight):
+    ``pose_new`` (N,) and the model constants. The arrays are the flight's own (no copies of the whole flight), the
+    position and the attitude made a window at a time (:class:`~ident.estimators.base.Rows`, from :func:`setup`):
     :func:`run_numba` packs them a window at a time."""
 
     x0: FloatArray
@@ -440,8 +441,8 @@ class UkfSetup:
     u: FloatArray
     f_imu: FloatArray
     gyro: FloatArray
-    position: FloatArray
-    euler: FloatArray
+    position: FloatArray | Rows
+    euler: FloatArray | Rows
     pose_new: NDArray[np.bool_]
     dt: float
     m_bar: float
@@ -482,14 +483,14 @@ def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
     ``velocity`` sample, when there is one, starts ``v``)."""
     sens = inp.params.sensors
     dt, m, J = inp.dt, inp.mass, inp.inertia
-    R0 = inp.rotation[0]
+    R0 = inp.first_rotation()
     try:
         v0 = inp.first_velocity
     except KeyError:
         v0 = np.zeros(3)
     F0 = R0 @ (m * inp.f_imu[0] - inp.applied[0, :3])  # world NED
-    x0 = np.concatenate([inp.position[0], v0, inp.euler[0], inp.gyro[0], F0 if not augmented else np.zeros(3),
-                         np.zeros(3), [0.0] if augmented else []])
+    x0 = np.concatenate([inp.position_rows(0, 1)[0], v0, inp.euler_rows(0, 1)[0], inp.gyro[0],
+                         F0 if not augmented else np.zeros(3), np.zeros(3), [0.0] if augmented else []])
     if augmented:  # the static vertical part over the first 0.2 s is taken as cargo: m = F_p,z / f_z (Eq. 1)
         k = max(1, min(inp.n, round(0.2 / dt)))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -515,9 +516,10 @@ def setup(inp: FlightInputs, augmented: bool = False) -> UkfSetup:
         q[16] *= 1e-6
     r_imu = np.concatenate([sa**2, np.full(3, sg**2)])
     r_full = np.concatenate([r_imu, np.full(3, sens.position_noise_std**2), np.full(3, sens.attitude_noise_std**2)])
+    # the pose a window at a time (Rows): not held for the whole flight while the UKF runs (issue 12's peak)
     return UkfSetup(x0, np.diag(p0), np.diag(q), np.diag(r_imu), np.diag(r_full), inp.applied, inp.f_imu, inp.gyro,
-                    inp.position, inp.euler, inp.pose_new, dt, m, np.ascontiguousarray(J),
-                    np.ascontiguousarray(inp.handle_vector), inp.gravity, augmented)
+                    Rows(inp.n, 3, inp.position_rows), Rows(inp.n, 3, inp.euler_rows), inp.pose_new, dt, m,
+                    np.ascontiguousarray(J), np.ascontiguousarray(inp.handle_vector), inp.gravity, augmented)
 
 
 WINDOW = 1 << 15
@@ -574,12 +576,13 @@ def run_filterpy(su: UkfSetup) -> FloatArray:
     ukf.Q = su.Q.copy()
     out = np.empty((len(su.u), su.n))
     out[0] = ukf.x
+    z_imu, z_pose = su.z_imu, su.z_pose  # made once (the whole flight's rows)
     for k in range(1, len(su.u)):
         ukf.predict(u=su.u[k])
         if su.pose_new[k]:
-            ukf.update(np.concatenate([su.z_imu[k], su.z_pose[k]]), R=su.R_full, u=su.u[k], with_pose=True)
+            ukf.update(np.concatenate([z_imu[k], z_pose[k]]), R=su.R_full, u=su.u[k], with_pose=True)
         else:
-            ukf.update(su.z_imu[k], R=su.R_imu, u=su.u[k], with_pose=False)
+            ukf.update(z_imu[k], R=su.R_imu, u=su.u[k], with_pose=False)
         out[k] = ukf.x
     return out
 
@@ -606,7 +609,7 @@ def ukf_estimate(inp: FlightInputs, augmented: bool = False, engine: str = "numb
     never held for the whole flight, ~27 MB less for 10 minutes at 1 kHz)."""
     if engine not in ("numba", "filterpy"):
         raise EstimatorError(f"UKF: engine must be numba or filterpy, got {engine!r}")
-    inp.rotation  # noqa: B018 - raises MissingStreamError naming 'pose' before the clock starts
+    inp.pose_new  # noqa: B018 - raises MissingStreamError naming 'pose' before the clock starts
     t0 = time.perf_counter()
     su = setup(inp, augmented)
     keep = OUTPUT_STATES + ((18,) if augmented else ())

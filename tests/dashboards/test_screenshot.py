@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import contextlib
 import io
+import os
 import shutil
+import time
 from pathlib import Path
 
 import numpy as np
@@ -25,17 +27,38 @@ def _colourful(region: np.ndarray) -> float:
     return float(np.mean((sat > 0.35) & (mx > 0.3)))
 
 
-def test_screenshot_in_headless_chromium(sim_flight, tmp_path: Path) -> None:
+SCREENSHOT_BOUND_S = 90.0
+"""The screenshot alone (the recording written): issue 19 asks for <= 60 s on 2 cores; measured here 25-45 s on 2
+cores with load ~2-3 and up to 78 s at load ~5 (other jobs' benchmarks sharing them). Before the fixed 3D eye it took
+2.5-3 min."""
+
+
+def test_screenshot_in_headless_chromium(sim_flight, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     if shutil.which("chromium") is None and not Path("/usr/bin/chromium").is_file():
         pytest.fail("this test needs Debian's chromium at /usr/bin/chromium: .ci/run installs it "
                     "(apt-get install -y chromium)")
     import matplotlib.image as mpimg
 
+    from dashboards import viewer
+
+    took: list[float] = []
+    real = viewer.screenshot
+
+    def timed(*args: object, **kwargs: object) -> Path:
+        t0 = time.monotonic()
+        try:
+            return real(*args, **kwargs)  # type: ignore[arg-type]
+        finally:
+            took.append(time.monotonic() - t0)
+
+    monkeypatch.setattr(viewer, "screenshot", timed)
     path, _ = sim_flight
     png = tmp_path / "review.png"
     with contextlib.redirect_stdout(io.StringIO()):
         assert main([str(path), "-o", str(tmp_path / "r.rrd"), "--screenshot", str(png), "--no-progress",
                      "--no-compare"]) == 0
+    assert len(took) == 1
+    assert took[0] <= SCREENSHOT_BOUND_S, f"the screenshot took {took[0]:.0f} s (load {os.getloadavg()})"
     img = mpimg.imread(png)  # (H, W, 3|4) float in [0, 1]
     assert img.shape[:2] == (900, 1600)
     h, w = img.shape[:2]

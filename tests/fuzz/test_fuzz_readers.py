@@ -61,7 +61,7 @@ def test_bomb_claims(seeds: dict[str, Path], seed_name: str) -> None:
     for i, claim in enumerate((1 << 40, (1 << 30) + 1, 0xFFFFFFFF, 4096, 0)):
         out = bytearray(data)
         for f in usize:
-            h._put(out, f, claim & ((1 << (8 * f.width)) - 1))
+            h.put_field(out, f, claim & ((1 << (8 * f.width)) - 1))
         cases.append(h.Case(i, seed_name, "bomb_claim", str(claim), bytes(out), Path(seed_name).suffix))
     rep = h.run(cases, seeds[seed_name].parent / "work")
     assert [o.detail for o in rep.outcomes] == [c.detail for c in cases]
@@ -185,7 +185,7 @@ def test_absurd_mcap_lengths_cost_no_memory(seeds: dict[str, Path], tmp_path: Pa
         flds = [f for f in h.mcap_fields(data) if f.kind == "length"]
         for k, fld in enumerate(flds[:: max(1, len(flds) // 12)]):
             out = bytearray(data)
-            h._put(out, fld, (1 << (8 * fld.width)) - 1)
+            h.put_field(out, fld, (1 << (8 * fld.width)) - 1)
             f = tmp_path / f"{k}-{name}"
             f.write_bytes(bytes(out))
             got: list[FlightLog] = []

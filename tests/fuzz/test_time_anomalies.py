@@ -271,6 +271,8 @@ def test_missing_streams(tmp_path: Path, drop: tuple[str, ...]) -> None:
     assert np.all(np.isfinite(res.table.drop(columns="t_ns").to_numpy()))
     ident = identify(long, params())
     assert any("no pose in the log" in w for w in ident["warnings"]), ident["warnings"]
+    # without the pose the accelerometer's bias cannot be estimated, and the report says so
+    assert any(w.startswith("accelerometer z bias not estimated") for w in ident["warnings"]), ident["warnings"]
     _assert_vehicle_mass(ident)
 
 
@@ -333,11 +335,18 @@ def _clean_identification() -> tuple[frozenset[str], frozenset[str]]:
 VEHICLE_KG = 7.635  # exp1-4dof carries no cargo: the vehicle's mass, Table I m̄ (replay/profiles/paper.toml)
 
 
+UNCORRECTED_BIAS_KG = 0.023  # the simulated accelerometer's z bias, 0.03 m/s² (paper.toml sensors.accel_bias), as mass
+# uncorrected: 7.635 kg × 0.03 / 9.81 (the clean flight without the pose gives 7.6576 kg)
+
+
 def _assert_vehicle_mass(rep: dict[str, Any]) -> None:
     """One mass segment, the vehicle's mass to 20 g (the clean 4 s flight gives 7.6346 kg): a number, never None or
-    NaN, and not moved by an anomaly that was held or dropped."""
+    NaN, and not moved by an anomaly that was held or dropped — but for the accelerometer's bias when the anomaly
+    leaves too little pose to estimate it from, which the identification then says (ident.mass.BIAS_NOT_ESTIMATED)."""
     masses = [s["mass_kg"] for s in rep["mass_segments"]]
-    assert len(masses) == 1 and masses[0] is not None and abs(masses[0] - VEHICLE_KG) < 0.02, masses
+    unbiased = not any(w.startswith("accelerometer z bias not estimated") for w in rep["warnings"])
+    bound = 0.02 if unbiased else 0.02 + UNCORRECTED_BIAS_KG
+    assert len(masses) == 1 and masses[0] is not None and abs(masses[0] - VEHICLE_KG) < bound, (masses, unbiased)
 
 
 def _identify_works(log: FlightLog, expected: list[str]) -> list[str]:

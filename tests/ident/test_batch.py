@@ -95,7 +95,7 @@ def test_bad_file_gives_an_error_row_and_the_batch_goes_on(flights: Path, tmp_pa
 def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "results.parquet"
     calls = []
-    real = batch.identify
+    real = batch.flight.identify
 
     def interrupted(log: Any, params: Any, **kwargs: Any) -> dict[str, Any]:
         calls.append(log)
@@ -103,7 +103,7 @@ def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monke
             raise KeyboardInterrupt  # Ctrl-C during the second flight
         return real(log, params, **kwargs)
 
-    monkeypatch.setattr(batch, "identify", interrupted)
+    monkeypatch.setattr(batch.flight, "identify", interrupted)
     assert _run(flights, "-o", out) == 130
     assert len(calls) == 2
     jdir = tmp_path / ".results.parquet.journal"
@@ -112,18 +112,19 @@ def test_interrupt_leaves_no_partial_output(flights: Path, tmp_path: Path, monke
     assert len(list(jdir.glob("*.parquet"))) == 1 and not list(jdir.glob(".*"))
 
     calls.clear()
-    monkeypatch.setattr(batch, "identify", lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1])
+    monkeypatch.setattr(batch.flight, "identify",
+                        lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1])
     assert _run(flights, "-o", out) == 0
     assert len(calls) == 2  # resumed: three good flights, one finished before the interrupt
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
     before = out.read_bytes()
     calls.clear()
-    monkeypatch.setattr(batch, "identify", interrupted)
+    monkeypatch.setattr(batch.flight, "identify", interrupted)
     assert _run(flights, "--force", "-o", out) == 130
     assert out.read_bytes() == before  # the earlier table is as it was
     assert sorted(p.name for p in tmp_path.iterdir()) == [jdir.name, "flights", "results.parquet",
                                                            "results.trend.png"]
-    monkeypatch.setattr(batch, "identify", real)
+    monkeypatch.setattr(batch.flight, "identify", real)
     assert _run(flights, "--force", "-o", out) == 0  # --force starts afresh and the journal goes
     assert not jdir.exists()
 
@@ -140,7 +141,7 @@ def test_killed_batch_leaves_no_partial_output_and_a_rerun_resumes(flights: Path
     jdir = tmp_path / ".results.parquet.journal"
     script = (  # the second flight hangs, so that the kill lands after exactly one finished flight
         "import time\n"
-        "import ident.batch as b\n"
+        "import ident.batch.flight as b\n"
         "real, n = b.identify, []\n"
         "def slow(log, params, **kw):\n"
         "    n.append(1)\n"
@@ -162,13 +163,13 @@ def test_killed_batch_leaves_no_partial_output_and_a_rerun_resumes(flights: Path
         proc.wait()
     assert not out.exists() and not batch.trend_path(out).exists()
     calls: list[Any] = []
-    real = batch.identify
+    real = batch.flight.identify
     try:
-        batch.identify = lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1]  # type: ignore[assignment]
+        batch.flight.identify = lambda log, params, **kw: (calls.append(log), real(log, params, **kw))[1]  # type: ignore[assignment]
         capsys.readouterr()
         assert _run(flights, "-o", out) == 0
     finally:
-        batch.identify = real  # type: ignore[assignment]
+        batch.flight.identify = real  # type: ignore[assignment]
     assert len(calls) == 2 and "1 resumed" in capsys.readouterr().out
     assert not jdir.exists()
     resumed = pd.read_parquet(out)
@@ -197,7 +198,7 @@ def test_interrupt_while_writing_the_table(flights: Path, tmp_path: Path, monkey
     # no table (not even half of one); every finished flight in the journal, so a rerun identifies none again
     assert sorted(p.name for p in tmp_path.iterdir()) == [".results.parquet.journal", "flights"]
     monkeypatch.setattr(pd.DataFrame, "to_parquet", real_to_parquet)
-    monkeypatch.setattr(batch, "identify", lambda log, params, **kw: pytest.fail("identified again"))
+    monkeypatch.setattr(batch.flight, "identify", lambda log, params, **kw: pytest.fail("identified again"))
     assert _run(flights, "-o", out) == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flights", "results.parquet", "results.trend.png"]
     assert pd.read_parquet(out)["mass_kg"].notna().sum() == 4  # three good flights, one with two segments
@@ -210,13 +211,13 @@ def test_resume_skips_by_content_hash_and_force_recomputes(flights: Path, tmp_pa
     assert _run(flights, "-o", out) == 0
     first = pd.read_parquet(out)
     seen: list[str] = []
-    real = batch.identify_file
+    real = batch.flight.identify_file
 
     def spy(path: str, *a: Any, **kw: Any) -> list[dict[str, Any]]:
         seen.append(Path(path).name)
         return real(path, *a, **kw)
 
-    monkeypatch.setattr(batch, "identify_file", spy)
+    monkeypatch.setattr(batch.flight, "identify_file", spy)
     capsys.readouterr()
     assert _run(flights, "-o", out) == 0
     assert seen == ["broken.mcap"]  # the good flights are skipped; a failed one is tried again

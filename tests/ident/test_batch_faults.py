@@ -79,7 +79,7 @@ def _stop(proc: subprocess.Popen[Any]) -> None:
 KILL_SCRIPT = """
 import os, sys, time
 from pathlib import Path
-import ident.batch as b
+import ident.batch.flight as b
 
 marks = Path(sys.argv[1])
 real = b.identify_file
@@ -402,7 +402,7 @@ def test_lock_held_refused_bounded_wait_and_stale_lock(tmp_path: Path, monkeypat
     try:
         assert holder.stdout is not None and holder.stdout.readline() == "locked\n"
         capsys.readouterr()
-        monkeypatch.setattr(batch, "LOCK_WAIT_S", 0.0, raising=False)  # the default --lock-wait, for this test
+        monkeypatch.setattr(batch.journal, "LOCK_WAIT_S", 0.0, raising=False)  # the default --lock-wait, for this test
         with bounded(60):
             assert _run(d, "-o", out) == 2
         assert capsys.readouterr().err == (f"palletrone-ident batch: error: {out}: in use by another batch (pid "

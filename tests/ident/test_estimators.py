@@ -156,3 +156,24 @@ def test_missing_stream_is_named(cargo4: FlightInputs) -> None:
         run_estimator("momentum", inp)
     assert run_estimator("kf", inp).human.shape == (inp.n, 4)  # the residual KF needs no velocity
     assert set(ESTIMATORS) >= {"dob", "kf", "ukf", "momentum"}
+
+
+def test_the_ukf_takes_the_pose_a_window_at_a_time_to_the_bit() -> None:
+    """Issue 12: the UKF makes the pose's rows a window at a time (``FlightInputs.position_rows`` / ``euler_rows``),
+    without holding the whole flight's; its output is the one with the whole flight's pose held, to the bit (the rows
+    are computed row by row, the yaw unwrapped over the whole flight either way)."""
+    log = _sim("exp3-cargo", 4.0)
+    lazy = FlightInputs(log, PAPER)
+    out = ukf.ukf_estimate(lazy, human_only=True)
+    assert "_pose" not in lazy.__dict__ and "euler" not in lazy.__dict__  # never held whole
+    held = FlightInputs(log, PAPER)
+    np.testing.assert_array_equal(held.position_rows(5, 900), held.position[5:900])  # whole flight held from here
+    np.testing.assert_array_equal(FlightInputs(log, PAPER).euler_rows(5, 900), held.euler[5:900])
+    ref = ukf.ukf_estimate(held, human_only=True)
+    np.testing.assert_array_equal(out.human, ref.human)
+    rows = ukf.setup(lazy).position
+    assert len(rows) == lazy.n and rows.shape == (lazy.n, 3)
+    np.testing.assert_array_equal(np.asarray(rows), held.position)
+    np.testing.assert_array_equal(rows[-1], held.position[-1])
+    with pytest.raises(IndexError):
+        rows[lazy.n]

@@ -177,11 +177,29 @@ def test_a_gust_at_the_com_is_not_read_as_a_push() -> None:
     assert np.all(out.human[moved, :3] == 0.0) and np.abs(out.wrench[moved, 0]).max() > 9.0  # 10 N gust: external
 
 
-def test_a_disturbance_across_a_push_stays_with_the_person() -> None:
-    # exp3-cargo 4.3-4.7 s: the timeline's false disturbance (a 7.4 N push at the lateral handle whose yaw moment
-    # the person's own twist cancels): a push goes on across it, so it is flagged, not moved
-    res = compare_flight(load(sample_path("exp3-cargo.mcap")), PAPER, ("zero-phase",))
+def test_a_disturbance_across_a_push_stays_with_the_person(monkeypatch: pytest.MonkeyPatch) -> None:
+    # a disturbance the event timeline flags in the middle of a push, planted: exp1-4dof pushes at the handle from
+    # 0.88 to 1.91 s (its human_wrench_truth above 3 N; replay/scenarios.py _exp1), the span 1.3-1.5 s inside it. (The
+    # sample flights' own such span, exp3-cargo's 4.3-4.7 s, is gone since the timeline's 0.5 s minimum span.) A push
+    # goes on across it (the span's growth, limited to 0.3 s each way here instead of DIST_GROW_S's 1.5 s, ends inside
+    # the push), so it is flagged (0.5), not moved to the external wrench
+    import dataclasses
+
+    import ident.estimators.postflight as postflight
+    import ident.events as events
+
+    monkeypatch.setattr(postflight, "DIST_GROW_S", 0.3)
+
+    real = events.flight_events
+
+    def planted(flight: FlightAnalysis) -> events.EventTimeline:
+        d = events.Disturbance(1.3, 1.5, 0.2, 15.0, (15.0, 0.0, 0.0), None, None, "dob", events.MOMENT_REASON)
+        return dataclasses.replace(real(flight), disturbances=[d])
+
+    monkeypatch.setattr(events, "flight_events", planted)
+    res = compare_flight(load(sample_path("exp1-4dof.mcap")), PAPER, ("zero-phase",))
     out = res.outputs["zero-phase"]
     (span,) = out.notes["disturbances"]
-    assert not span["moved"] and (out.extra["disturbance"] == 0.5).any() and not (out.extra["disturbance"] == 1).any()
-    assert res.report["estimators"]["zero-phase"]["rmse_N"]["fx"] < 0.03
+    assert not span["moved"] and "push across it" in str(span["why"])
+    assert (out.extra["disturbance"] == 0.5).any() and not (out.extra["disturbance"] == 1).any()
+    assert res.report["estimators"]["zero-phase"]["rmse_N"]["fx"] < 0.1  # the push kept: the person's force

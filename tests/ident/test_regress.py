@@ -1,6 +1,6 @@
-"""``palletrone-replay regress`` (ident.regress) and the ``--flights`` pytest plugin, on the bundled sample flights.
+"""``palletrone-ident regress`` (ident.regress) and the ``--flights`` pytest plugin, on the bundled sample flights.
 
-The committed baselines are ``tests/baselines/<flight>.json``, made by ``palletrone-replay regress sample_logs
+The committed baselines are ``tests/baselines/<flight>.json``, made by ``palletrone-ident regress sample_logs
 --baselines tests/baselines --update`` (profile ``paper``). The whole regression over ``sample_logs/`` runs once per
 module (``sample_run``); the other tests use the 2 s ``wind-gust-2s.db3``.
 """
@@ -203,13 +203,27 @@ def test_tolerances() -> None:
         ("a", "moved"), ("b", "moved"), ("c", "moved"), ("d", "disappeared")]
 
 
-def test_replay_cli_dispatches_regress(tmp_path: Path) -> None:
-    from replay.cli import main as replay_main
+def test_ident_cli_dispatches_regress(tmp_path: Path) -> None:
+    from ident.cli import main as ident_main
 
     err = io.StringIO()
     with contextlib.redirect_stderr(err):
-        rc = replay_main(["regress", str(tmp_path / "nope.mcap")])
-    assert rc == 2 and err.getvalue().startswith("palletrone-replay regress: error: ")
+        rc = ident_main(["regress", str(tmp_path / "nope.mcap")])
+    assert rc == 2 and err.getvalue().startswith("palletrone-ident regress: error: ")
+
+
+def test_replay_regress_says_where_it_moved(tmp_path: Path) -> None:
+    """``palletrone-replay regress`` (the old home, reached through an entry point up the layers) is one line saying
+    where the command is now, exit 2; nothing runs."""
+    from replay.cli import main as replay_main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = replay_main(["regress", str(tmp_path / "flights"), "--baselines", str(tmp_path / "b")])
+    assert rc == 2 and out.getvalue() == ""
+    assert err.getvalue() == (f"palletrone-replay: error: 'regress' moved: run palletrone-ident regress "
+                              f"{tmp_path / 'flights'} --baselines {tmp_path / 'b'}\n")
+    assert not (tmp_path / "b").exists()
 
 
 # -- the pytest plugin -------------------------------------------------------------------------------------------

@@ -75,7 +75,7 @@ CLIS: dict[str, tuple[str, Callable[[list[str]], int], list[str]]] = {
     "replay-estimate": ("palletrone-replay", _replay, ["estimate", "{log}"]),
     "replay-whatif": ("palletrone-replay", _replay, ["whatif", "{log}"]),
     "replay-analyze": ("palletrone-replay", _replay, ["analyze"]),
-    "replay-regress": ("palletrone-replay regress", _replay, ["regress", "{log}", "--baselines", "{out}-baselines"]),
+    "ident-regress": ("palletrone-ident regress", _ident, ["regress", "{log}", "--baselines", "{out}-baselines"]),
     "ident": ("palletrone-ident", _ident, ["{log}"]),
     "ident-compare": ("palletrone-ident compare", _ident, ["compare", "{log}"]),
     "ident-batch": ("palletrone-ident batch", _ident, ["batch", "{log}", "-o", "{out}.parquet"]),

@@ -40,11 +40,12 @@ def test_estimate_in_pieces_equals_one_piece(paper: Params, monkeypatch: pytest.
     """``estimate`` runs the blocks over the flight in pieces of BLOCK_ROWS samples with their states carried: the
     same table as one piece over the whole flight (to rounding), whatever the piece size."""
     import replay.estimate as est_mod
+    import replay.onboard as replay_mod  # where the replay runs (and reads BLOCK_ROWS)
 
     log = load(default_flight())
-    monkeypatch.setattr(est_mod, "BLOCK_ROWS", 10**9)
+    monkeypatch.setattr(replay_mod, "BLOCK_ROWS", 10**9)
     whole = est_mod.estimate(log, paper).table
-    monkeypatch.setattr(est_mod, "BLOCK_ROWS", 997)  # does not divide the flight
+    monkeypatch.setattr(replay_mod, "BLOCK_ROWS", 997)  # does not divide the flight
     pieces = est_mod.estimate(log, paper)
     np.testing.assert_array_equal(pieces.table["t_ns"], whole["t_ns"])
     scale = np.max(np.abs(whole.to_numpy(dtype=float)[:, 1:]), axis=0)
