@@ -136,16 +136,19 @@ class _ContactMask:
             return
         self.sos = butter(2, min(CONTACT_LOWPASS_HZ, 0.4 / s.dt), fs=1.0 / s.dt, output="sos")
         h = self._lowpass(mass_kg * s.f_imu[rows] - force[rows])  # Eq. (1)-(2): m f = F_p + H
-        dev = np.abs(h - np.median(h, axis=0))
-        self.force_busy: NDArray[np.bool_] = np.asarray((dev > CONTACT_FORCE_N).any(axis=1))
-        del h, dev
+        self.force_busy: NDArray[np.bool_] = _outside(h, np.median(h, axis=0), CONTACT_FORCE_N)
+        del h
         self.alpha_lp = self._lowpass(alpha[rows])
         self.torque_lp = self._lowpass(torque[rows])
 
     def _lowpass(self, x: FloatArray) -> FloatArray:
+        """``sosfiltfilt`` of ``x`` (n, k) along its rows, a column at a time (the same to the bit: the filter runs
+        column by column either way), so that its padded copies are of one column (the review's peak, issue 12)."""
         from scipy.signal import sosfiltfilt
 
-        out: FloatArray = sosfiltfilt(self.sos, x, axis=0)
+        out = np.empty(x.shape)
+        for j in range(x.shape[1]):
+            out[:, j] = sosfiltfilt(self.sos, np.ascontiguousarray(x[:, j]))
         return out
 
     def mask(self, J: FloatArray | None) -> NDArray[np.bool_]:
@@ -156,14 +159,36 @@ class _ContactMask:
             Jm = np.diag(J) if J.ndim == 1 else J
             inertial = self.alpha_lp @ Jm.T
             # J a + W x J W = T + H_t (Eq. 1): the human's torque, low-passed
-            r = inertial + self._lowpass(np.cross(self.w, self.w @ Jm.T)) - self.torque_lp
+            r = self._lowpass(cross_rows(self.w, self.w @ Jm.T))
+            r += inertial
+            r -= self.torque_lp
             # a wrong J leaves (J - Ĵ) a in the residual: tolerated up to CONTACT_TORQUE_REL of the inertial torque,
             # so the samples that carry the excitation are not thrown out for the estimate's own error (which
             # would bias it to Ĵ)
-            lim = CONTACT_TORQUE_NM + CONTACT_TORQUE_REL * np.abs(inertial)
-            busy = busy | np.asarray((np.abs(r - np.median(r, axis=0)) > lim).any(axis=1))
+            busy |= _outside(r, np.median(r, axis=0), CONTACT_TORQUE_NM, CONTACT_TORQUE_REL, inertial)
         out: NDArray[np.bool_] = ~_dilate(busy, self.guard)
         return out
+
+
+def cross_rows(a: FloatArray, b: FloatArray) -> FloatArray:
+    """``np.cross(a, b)`` of (n, 3) rows, to the bit (its products and differences, in its order), with (n,)
+    temporaries instead of its (n, 3) ones (the review's peak memory, issue 12)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    for i, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):  # cp_i = a_p b_q - a_q b_p
+        np.multiply(a[..., p], b[..., q], out=out[..., i])
+        out[..., i] -= a[..., q] * b[..., p]
+    return out
+
+
+def _outside(x: FloatArray, level: FloatArray, lim: float, rel: float = 0.0,
+             of: FloatArray | None = None) -> NDArray[np.bool_]:
+    """(n,) whether any column of ``x`` (n, k) is farther than ``lim + rel |of|`` from its ``level`` (k,): a column
+    at a time (``(|x - level| > lim + rel |of|).any(axis=1)``, without (n, k) temporaries)."""
+    out = np.zeros(len(x), dtype=bool)
+    for j in range(x.shape[1]):
+        bound = lim if of is None else lim + rel * np.abs(of[:, j])
+        out |= np.abs(x[:, j] - level[j]) > bound
+    return out
 
 
 def _dilate(mask: NDArray[np.bool_], n: int) -> NDArray[np.bool_]:
