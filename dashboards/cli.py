@@ -31,7 +31,7 @@ from typing import Any
 from palletrone_logs import OutputError, clikit, load
 from palletrone_logs.outputs import check_output
 from palletrone_logs.samples import default_flight
-from replay.params import apply_overrides, load_profile
+from replay.params import load_params, load_profile
 
 # Rerun's Rust logger prints lines of its own (a full disk: two ERRORs and a WARN) beside the one line we print for
 # the same failure. It reads RUST_LOG when rerun is first imported, so this comes before that import; a RUST_LOG the
@@ -199,7 +199,7 @@ def _review_one(args: argparse.Namespace, path: Path, align: Any, active: str,
     if _flight_scoped(args):
         params = params_for([name], load_profile(args.profile), args.set or [], args.flight_profile or [])[name]
     else:
-        params = apply_overrides(load_profile(args.profile), args.set or [])
+        params = load_params(args.profile, args.set)
     bar = progress_bar(False if args.no_progress else None, desc=PROG)
     try:
         bar.set_postfix_str(f"loading {path.name}")

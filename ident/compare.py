@@ -89,7 +89,7 @@ from palletrone_logs.clikit import jsonable as jsonable  # re-exported: the one 
 from palletrone_logs.errors import PalletroneError
 from palletrone_logs.samples import default_flight
 from replay.flight import FlightAnalysis
-from replay.params import Params, apply_overrides, load_profile
+from replay.params import Params, load_params
 
 from .best import BEST_ESTIMATOR, best_label
 from .estimators import (
@@ -657,7 +657,7 @@ def handle(args: argparse.Namespace) -> int:
     inputs = [path, args.topics, args.profile]
     if target is not None:  # before the work: never a directory, never the input itself
         check_output(target, inputs=inputs)
-    params = apply_overrides(load_profile(args.profile), args.set or [])
+    params = load_params(args.profile, args.set)
     res = compare_flight(load(path, args.topics), params, names, ignore_quality=args.ignore_quality)
     rep = clikit.jsonable(res.summary.to_json())  # NaN (not computed) as None: "-" in text, null in JSON
     if target is not None:
