@@ -58,7 +58,7 @@ if str(ROOT) not in sys.path:
 
 import rerun as rr  # noqa: E402
 
-from benchmarks._common import LAYERS, Provenance, add_readme_option, file_note, write_readme  # noqa: E402
+from benchmarks._common import LAYERS, Provenance, add_readme_option, file_note, write_table  # noqa: E402
 from palletrone_logs import FlightLog, load  # noqa: E402
 from palletrone_logs.schema import STREAMS  # noqa: E402
 from replay.params import Params, load_profile  # noqa: E402
@@ -268,12 +268,7 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"End to end ran with: {comparison[0]}")
     lines += mem_lines
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.markdown:
-        args.markdown.parent.mkdir(parents=True, exist_ok=True)
-        args.markdown.write_text(text, encoding="utf-8")
-    if args.readme is not None:
-        write_readme(args.readme, README_BLOCK, text)
+    write_table(text, args, README_BLOCK)
     if t_e2e > MAX_E2E_S:
         print(f"FAIL: palletrone-review on the {args.minutes:g}-minute flight took {t_e2e:.1f} s end to end (median "
               f"of {args.repeat}), over the target of {MAX_E2E_S:g} s", file=sys.stderr)

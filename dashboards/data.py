@@ -214,7 +214,7 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
                                 ("estimators", REVIEW_ESTIMATORS), ("what_if", False)) if k in accepted}
     notes: list[str] = []
     # the best post-flight estimate taken first (thinned), so that the comparison holds only its human wrench
-    best = best_of(flight, {}, notes, strict)
+    best = best_of(flight, notes, strict)
     keep_human_only(flight, BEST_ESTIMATOR)
     try:
         result = fn(flight, None, **kwargs)
@@ -240,12 +240,10 @@ def compute_estimators(log: FlightLog | FlightAnalysis, params: Params | None, e
     return Estimators(series, truth_series(log), report, "ident.compare.compare_flight", notes, best=best)
 
 
-def best_of(flight: FlightAnalysis, series: dict[str, EstimatorSeries], notes: list[str],
-            strict: bool = False) -> BestEstimate | None:
+def best_of(flight: FlightAnalysis, notes: list[str], strict: bool = False) -> BestEstimate | None:
     """The best post-flight estimate of ``flight`` (:func:`ident.best.best_estimate`, computed once per flight: the
-    identification's and the comparison's), thinned to :data:`BEST_RATE_HZ`; its series is taken out of ``series``
-    (shown as the best, not twice). ``None`` (with a note) when it cannot be computed."""
-    series.pop(BEST_ESTIMATOR, None)
+    identification's and the comparison's), thinned to :data:`BEST_RATE_HZ`. ``None`` (with a note) when it cannot
+    be computed."""
     try:
         out = best_estimate(flight)
     except (PalletroneError, ValueError, np.linalg.LinAlgError) as err:

@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import uniform_filter1d
 
 from replay.flight import FlightAnalysis
+from replay.rotations import cross_rows
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -425,7 +426,7 @@ def moment_disturbances(wrench: FloatArray, t_s: FloatArray, dt: float, quiet: B
     for i, a, b, q in segments:
         d[a:b] -= np.median(d[q] if len(q) >= k else d[a:b], axis=0)
         if handle_vectors:  # Eq. (2): the moment a force at the handle has about the CoM
-            _moment_yz(handle_vectors[min(i, len(handle_vectors) - 1)], d[a:b, :3], m[a:b])
+            cross_rows(handle_vectors[min(i, len(handle_vectors) - 1)], d[a:b, :3], m[a:b], (1, 2))
     f, tq = d[:, :3], d[:, 3:]
     t_yz = tq[:, 1:]  # pitch and yaw: the person's own twist is free only in roll (and yaw, lumped)
     fn = row_norm(f)
@@ -461,15 +462,6 @@ def row_norm(x: FloatArray) -> FloatArray:
     for a in range(0, len(x), ROWS):
         out[a : a + ROWS] = np.linalg.norm(x[a : a + ROWS], axis=1)
     return out
-
-
-def _moment_yz(r: FloatArray, f: FloatArray, out: FloatArray) -> None:
-    """The pitch and yaw of ``r x f`` (Eq. 2), the handle vector ``r`` (3,) m and forces ``f`` (n, 3) N body FRD, into
-    ``out`` (n, 2) N·m: ``np.cross(r, f)[:, 1:]`` to the bit (its products and differences, in its order)."""
-    np.multiply(r[2], f[:, 0], out=out[:, 0])
-    out[:, 0] -= r[0] * f[:, 2]
-    np.multiply(r[0], f[:, 1], out=out[:, 1])
-    out[:, 1] -= r[1] * f[:, 0]
 
 
 def _unseen(fn: FloatArray, t_yz: FloatArray, m_yz: FloatArray, t_s: FloatArray,

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from palletrone_logs import FlightLog
 from replay.flight import FlightAnalysis
 from replay.params import Params
+from replay.rotations import cross_rows
 
 from .mass import ALPHA_WINDOW_S, FlightSignals, MassResult, Segment, about_com, acting_wrench, angular_acceleration
 
@@ -168,16 +169,6 @@ class _ContactMask:
             busy |= _outside(r, np.median(r, axis=0), CONTACT_TORQUE_NM, CONTACT_TORQUE_REL, inertial)
         out: NDArray[np.bool_] = ~_dilate(busy, self.guard)
         return out
-
-
-def cross_rows(a: FloatArray, b: FloatArray) -> FloatArray:
-    """``np.cross(a, b)`` of (n, 3) rows, to the bit (its products and differences, in its order), with (n,)
-    temporaries instead of its (n, 3) ones (the review's peak memory, issue 12)."""
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
-    for i, (p, q) in enumerate(((1, 2), (2, 0), (0, 1))):  # cp_i = a_p b_q - a_q b_p
-        np.multiply(a[..., p], b[..., q], out=out[..., i])
-        out[..., i] -= a[..., q] * b[..., p]
-    return out
 
 
 def _outside(x: FloatArray, level: FloatArray, lim: float, rel: float = 0.0,

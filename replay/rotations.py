@@ -10,6 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "cross_rows",
     "euler_from_matrix",
     "matrix_from_euler",
     "matrix_from_quat",
@@ -19,6 +20,20 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+
+def cross_rows(a: FloatArray, b: FloatArray, out: FloatArray | None = None,
+               components: tuple[int, ...] = (0, 1, 2)) -> FloatArray:
+    """``np.cross(a, b)[:, components]`` of (n, 3) rows (or one (3,) against (n, 3)), in their one frame and the
+    product of their units, to the bit (its products and differences, in its order), with (n,) temporaries instead
+    of its (n, 3) ones; into ``out`` (n, len(components)) when given."""
+    shape = np.broadcast_shapes(np.shape(a), np.shape(b))[:-1]
+    res = np.empty((*shape, len(components))) if out is None else out
+    for i, c in enumerate(components):  # cp_c = a_p b_q - a_q b_p
+        p, q = (c + 1) % 3, (c + 2) % 3
+        np.multiply(a[..., p], b[..., q], out=res[..., i])
+        res[..., i] -= a[..., q] * b[..., p]
+    return res
 
 
 def wrap_angle(a: ArrayLike) -> FloatArray:

@@ -157,8 +157,6 @@ class FlightInputs:
     def _quat(self) -> FloatArray:
         """(N, 4) the held pose's unit quaternion ``qw qx qy qz`` at each IMU stamp (the rotation's, without the
         position: ~14 MB less for 10 minutes at 1 kHz where only the attitude is needed)."""
-        if "_pose" in self.__dict__:
-            return self._pose[1]
         return self._held_pose(0, self.n)[1]
 
     @cached_property
@@ -212,9 +210,8 @@ class FlightInputs:
         return out
 
     def _quat_rows(self, a: int, b: int) -> FloatArray:
-        if "_quat" in self.__dict__:
-            return self._quat[a:b]
-        return self._pose[1][a:b] if "_pose" in self.__dict__ else self._held_pose(a, b)[1]
+        # _pose holds its quaternions as _quat: one of the two cached means _quat is
+        return self._quat[a:b] if "_quat" in self.__dict__ else self._held_pose(a, b)[1]
 
     def position_rows(self, a: int, b: int) -> FloatArray:
         """:attr:`position`'s rows ``a`` … ``b`` - 1 (b - a, 3) m world NED, equal to the whole flight's, without

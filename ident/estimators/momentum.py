@@ -23,6 +23,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from replay.blocks.wrench import phri_wrench
+from replay.rotations import cross_rows
 
 from .base import EstimatorError, EstimatorOutput, FlightInputs, to_body, to_world
 
@@ -78,17 +79,6 @@ def warm_up() -> None:
     observe_numba(np.zeros((3, 3)), np.zeros((3, 3)), np.ones(3), 1e-3)
 
 
-def _cross_jw(w: FloatArray, J: FloatArray) -> FloatArray:
-    """``ω × J̄ω`` (N, 3) N·m body FRD of the rates ``w`` (N, 3) rad/s body FRD and the diagonal inertia ``J`` (3,)
-    kg·m²: ``np.cross(w, J * w)`` to the bit (its products and differences, in its order), with (N,) temporaries
-    instead of its (N, 3) ones (~55 MB less for 10 minutes at 1 kHz: the review's peak memory, issue 12)."""
-    out = np.empty_like(w)
-    for i, (a, b) in enumerate(((1, 2), (2, 0), (0, 1))):  # cp_i = w_a (J w)_b - w_b (J w)_a
-        np.multiply(w[:, a], J[b] * w[:, b], out=out[:, i])
-        out[:, i] -= w[:, b] * (J[a] * w[:, a])
-    return out
-
-
 def momentum_estimate(inp: FlightInputs, engine: str = "numba", name: str = "momentum") -> EstimatorOutput:
     """The momentum observer over a flight: ``[E_f, E_t]`` (N, 6) body FRD and the human wrench by Eq. (8)."""
     if engine not in ("numba", "python"):
@@ -106,7 +96,7 @@ def momentum_estimate(inp: FlightInputs, engine: str = "numba", name: str = "mom
     to_body(R, w_f, out=wrench[:, :3])
     del w_f
     w = inp.gyro
-    u_t = _cross_jw(w, J)
+    u_t = cross_rows(w, J * w)
     np.subtract(inp.applied[:, 3:], u_t, out=u_t)  # T_p - ω × J̄ω, body FRD (Eq. 1)
     wrench[:, 3:] = run(w, u_t, inp.rotational_cutoffs, dt, J)  # p = J̄ ω
     del u_t

@@ -82,6 +82,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.flight import FlightAnalysis
+from replay.rotations import cross_rows
 
 from .base import EstimatorOutput, FlightInputs, rms_diff
 
@@ -328,16 +329,6 @@ def static_offsets(force: FloatArray, torque: FloatArray, masks: dict[str, BoolA
     return StaticOffsets(o, name, secs, warnings)
 
 
-def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
-    """a x b of ``a``, ``b`` (N, 3) row by row, in their (one) frame and the product of their units (np.cross without
-    its temporaries): (N, 3)."""
-    out = np.empty_like(a)
-    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
-    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
-    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
-    return out
-
-
 def _residual(flight: FlightAnalysis) -> PostFlightResidual:
     from ident.actuators import flight_actuator_dynamics, measured_between_samples, with_shared_lags
     from ident.inertia import inertia_matrix, segment_inertia
@@ -384,9 +375,9 @@ def _residual(flight: FlightAnalysis) -> PostFlightResidual:
         rows = slice(a, b)
         J = inertia_matrix(segment_inertia(flight.log, flight.params, s, seg), flight.params)
         com = np.array([*(c if np.isfinite(c) else 0.0 for c in seg.com_offset_m), 0.0])
-        t_com[rows] = applied[rows, 3:] - _cross(np.broadcast_to(com, (b - a, 3)), applied[rows, :3])  # Eq. (2)
+        t_com[rows] = applied[rows, 3:] - cross_rows(com, applied[rows, :3])  # Eq. (2)
         w = s.gyro[rows]
-        torque[rows] = alpha[rows] @ J.T + _cross(w, w @ J.T) - t_com[rows]  # Eq. (1): J a + W x J W = T + E_t
+        torque[rows] = alpha[rows] @ J.T + cross_rows(w, w @ J.T) - t_com[rows]  # Eq. (1): J a + W x J W = T + E_t
         m = seg.mass_kg if np.isfinite(seg.mass_kg) else m_bar
         force[rows] = m * s.f_imu[rows] - applied[rows, :3]  # Eq. (1)-(2): m f = F_p + H
         reason = mass_uncertainty(seg, m_bar)
@@ -590,7 +581,7 @@ def mass_corrected_onboard(flight: FlightAnalysis) -> FloatArray:
         d_mf[a:b] = (used.mass_kg - m_bar) * s.f_imu[a:b]
         if not np.array_equal(J, J_bar):
             d_j.append((a, b, J - J_bar))
-        c_f[a:b] = _cross(np.broadcast_to(com, (b - a, 3)), np.ascontiguousarray(w[a:b, :3]))
+        c_f[a:b] = cross_rows(com, np.ascontiguousarray(w[a:b, :3]))
         arm[a:b] -= com[0]
     rep = flight.replay
     e_f = rep.columns("dob_fx", "dob_fy", "dob_fz") + _q_zero_state(d_mf, flight, False)  # Eq. (7) with m
